@@ -1,0 +1,1 @@
+"""The command-line programs: parse arguments, call the core, report."""

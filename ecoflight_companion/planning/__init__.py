@@ -1,0 +1,1 @@
+"""Path planners: EcoFlight and the paper's baselines (see issue 4)."""

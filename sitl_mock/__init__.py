@@ -1,0 +1,1 @@
+"""A pymavlink-scripted autopilot for tests and demos (see issue 6)."""
