@@ -1,10 +1,14 @@
 """Path planners: EcoFlight and the paper's baselines, one entry point and one result type.
 
+>>> import numpy as np
 >>> from ecoflight_companion import maps, energy, planning
->>> city = maps.random_city(60, 60, 20, 0.3, seed=2)
->>> result = planning.plan(city, (2.5, 2.5, 15.5), (57.5, 57.5, 15.5), energy.energy_model())
->>> result.algorithm, result.energy_j <= result.energy_before_j
+>>> heights = np.zeros((40, 60), np.float32); heights[10:30, 20:30] = 25.0   # one block
+>>> city = maps.ObstacleMap(heights, 1.0, ceiling_agl=40.0)
+>>> result = planning.plan(city, (2.5, 20.5, 4.5), (57.5, 20.5, 4.5), energy.energy_model())
+>>> result.algorithm, result.waypoints_after < result.waypoints_before
 ('ecoflight', True)
+>>> bool(result.energy_j <= result.energy_before_j)
+True
 """
 
 from __future__ import annotations

@@ -1,0 +1,159 @@
+"""ecoflight-plan: plan a flight through a city map offline and report its energy.
+
+    ecoflight-plan --map city.npz --start 5,5,10 --goal 180,150,20 [--algorithm NAME | --compare]
+                   [--model rotorcraft|paper] [--profile FILE] [--wind E,N] [--speed auto|M]
+                   [--clearance M] [--margin M] [--plot out.png] [--json]
+
+No vehicle, no origin needed: a map with just `heights` and `resolution` plans.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+
+from ecoflight_companion import energy, maps
+from ecoflight_companion.cli.common import ArgumentParser, parse_floats, parse_triple, run
+from ecoflight_companion.errors import InputError
+from ecoflight_companion.planning import ALGORITHMS, PlanResult, plan
+
+EXIT_CODES = """exit status:
+  0  planned
+  2  bad input (map, profile, options, start or goal outside, in an obstacle, above the ceiling)
+  3  no path joins start and goal (the message says why)"""
+
+
+def build_parser() -> ArgumentParser:
+    parser = ArgumentParser(
+        prog="ecoflight-plan",
+        description="Plan the least-energy path (EcoFlight) or a baseline through a city map "
+        "and print its energy, length, duration, cruise speed and waypoints.",
+        epilog=EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    add = parser.add_argument
+    add("--map", required=True, metavar="FILE", help="obstacle map (.npz)")
+    add("--start", required=True, metavar="X,Y,Z", help="start in the map's ENU metres")
+    add("--goal", required=True, metavar="X,Y,Z", help="goal in the map's ENU metres")
+    which = parser.add_mutually_exclusive_group()
+    which.add_argument("--algorithm", default="ecoflight", choices=ALGORITHMS,
+                       help="planner (default ecoflight)")
+    which.add_argument("--compare", action="store_true",
+                       help="run every algorithm and print one table")
+    add("--model", default="rotorcraft", choices=tuple(energy.MODELS),
+        help="energy model (default rotorcraft)")
+    add("--profile", metavar="FILE", help="drone profile TOML (default: the shipped Iris)")
+    add("--wind", default="0,0", metavar="E,N", help="wind (east, north) in m/s, blowing to")
+    add("--speed", default="auto", metavar="auto|M",
+        help="cruise speed in m/s, or auto to choose it with the path (default)")
+    add("--clearance", type=float, default=2.0, metavar="M",
+        help="vertical clearance above obstacles in m (default 2)")
+    add("--margin", type=float, default=1.0, metavar="M",
+        help="horizontal safety margin around obstacles in m (default 1)")
+    add("--plot", metavar="PNG", help="draw the city (top view, side profile) with the paths")
+    add("--json", action="store_true",
+        help="print a JSON object (a list with --compare) instead of text")
+    return parser
+
+
+def _speed(text: str) -> str | float:
+    if text == "auto":
+        return "auto"
+    return parse_floats(text, "--speed", 1)[0]
+
+
+def battery_pct(result: PlanResult, profile: energy.DroneProfile) -> float:
+    """The flight's energy as a share of the full battery, in %."""
+    return 100.0 * result.energy_j / 3600.0 / profile.battery_capacity_wh
+
+
+def report(result: PlanResult, profile: energy.DroneProfile) -> dict:
+    """The JSON object of one plan: every PlanResult field plus Wh and % of battery."""
+    return result.to_dict() | {
+        "energy_wh": result.energy_j / 3600.0,
+        "battery_pct": battery_pct(result, profile),
+    }
+
+
+def format_result(result: PlanResult, profile: energy.DroneProfile) -> str:
+    """The text report of one plan."""
+    bound = "  (a bound: ignores obstacles, never uploadable)" if result.is_bound else ""
+    trials = len(result.speed_trials)
+    speed_note = f" (chosen with the path, {trials} costed)" if trials > 1 else ""
+    lines = [
+        ("algorithm", f"{result.algorithm}{bound}"),
+        ("energy", f"{result.energy_j:.0f} J = {result.energy_j / 3600:.3f} Wh = "
+                   f"{battery_pct(result, profile):.1f} % of the "
+                   f"{profile.battery_capacity_wh:g} Wh battery"),
+        ("  lattice", f"{result.lattice_energy_j:.0f} J along the cells, "
+                      f"{result.energy_before_j:.0f} J flown cell by cell"),
+        ("length", f"{result.length_m:.1f} m"),
+        ("duration", f"{result.duration_s:.1f} s"),
+        ("cruise speed", f"{result.cruise_speed_mps:.2f} m/s{speed_note}"),
+        ("waypoints", f"{result.waypoints_after} (from {result.waypoints_before} lattice cells)"),
+        ("planning", f"{result.planning_s:.3f} s, {result.expansions} expansions"),
+    ]
+    return "\n".join(f"{name:<14}{value}" for name, value in lines)
+
+
+def format_table(results: Sequence[PlanResult], profile: energy.DroneProfile) -> str:
+    """One row per algorithm."""
+    head = (f"{'algorithm':<15}{'energy J':>10}{'Wh':>8}{'batt %':>8}{'length m':>10}"
+            f"{'time s':>8}{'speed m/s':>10}{'wps':>6}{'plan s':>8}")
+    rows = [head, "-" * len(head)]
+    for r in results:
+        name = r.algorithm + ("*" if r.is_bound else "")
+        rows.append(
+            f"{name:<15}{r.energy_j:>10.0f}{r.energy_j / 3600:>8.3f}{battery_pct(r, profile):>8.1f}"
+            f"{r.length_m:>10.1f}{r.duration_s:>8.1f}{r.cruise_speed_mps:>10.2f}"
+            f"{r.waypoints_after:>6d}{r.planning_s:>8.3f}"
+        )
+    if any(r.is_bound for r in results):
+        rows.append("* a bound: ignores obstacles, never uploadable")
+    return "\n".join(rows)
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    args = build_parser().parse_args(argv)
+    start = parse_triple(args.start, "--start")
+    goal = parse_triple(args.goal, "--goal")
+    wind = tuple(parse_floats(args.wind, "--wind", 2))
+    speed = _speed(args.speed)
+    for option, value in (("--clearance", args.clearance), ("--margin", args.margin)):
+        if not value >= 0:
+            raise InputError(f"{option} takes metres >= 0, got {value!r}.")
+    profile = energy.load_profile(args.profile) if args.profile else energy.default_profile()
+    model = energy.energy_model(args.model, profile)
+    city = maps.load(args.map)
+    algorithms = ALGORITHMS if args.compare else (args.algorithm,)
+    results = [
+        plan(city, start, goal, model, algorithm=name, speed=speed,
+             clearance_m=args.clearance, margin_m=args.margin, wind=wind)
+        for name in algorithms
+    ]
+    # (mission files from --out will be written here, from results[0])
+    if args.plot:
+        from ecoflight_companion.cli.plan_plot import plot_paths  # matplotlib only when asked
+
+        plot_paths(city, results, args.plot)
+    if args.json:
+        objects = [report(r, profile) for r in results]
+        print(json.dumps(objects if args.compare else objects[0]))
+    elif args.compare:
+        print(format_table(results, profile))
+    else:
+        print(format_result(results[0], profile))
+    if args.plot and not args.json:
+        print(f"plot written to {args.plot}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console entry point: exit status as in EXIT_CODES."""
+    return run(_main, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,195 @@
+"""One planning request, checked: the occupancy, the snapped start and goal, the tables.
+
+Every algorithm starts from a `Problem`, so they all refuse the same inputs
+with the same sentences (PlanInputError) and explain a missing path the same
+way (NoPathError: enclosed start, enclosed goal, or a ceiling too low).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from ecoflight_companion import maps
+from ecoflight_companion.energy import EnergyModel, Wind, as_wind
+from ecoflight_companion.errors import NoPathError, PlanInputError
+from ecoflight_companion.lattice import MOVES, move_vectors_m
+from ecoflight_companion.planning.astar import lattice_search
+
+#: Expansions spent, before a search, checking that neither end is shut in a
+#: small pocket (a big A* would otherwise exhaust the whole city to learn it).
+POCKET_EXPANSIONS = 20_000
+
+# code (dx+1)*9 + (dy+1)*3 + (dz+1) of a move -> its row in MOVES
+_MOVE_INDEX = np.full(27, -1, dtype=np.int64)
+_MOVE_INDEX[(MOVES[:, 0] + 1) * 9 + (MOVES[:, 1] + 1) * 3 + (MOVES[:, 2] + 1)] = np.arange(26)
+
+
+def _fmt(point: Sequence[float]) -> str:
+    return "(" + ", ".join(f"{float(v):g}" for v in point) + ")"
+
+
+@dataclass(frozen=True, eq=False)
+class Problem:
+    """A checked request: map, occupancy, start and goal voxels, model and wind."""
+
+    map: maps.ObstacleMap
+    occ: maps.Occupancy
+    start_cell: tuple[int, int, int]
+    goal_cell: tuple[int, int, int]
+    model: EnergyModel
+    wind: Wind
+    clearance_m: float
+    margin_m: float
+
+    def to_metres(self, cells: np.ndarray) -> np.ndarray:
+        """Voxel centres of cells [N, 3] as ENU metres, float64 [N, 3]."""
+        cells = np.asarray(cells)
+        return np.column_stack(maps.cell_to_enu(self.map, cells[:, 0], cells[:, 1], cells[:, 2]))
+
+    def energy_table(self, speed_mps: float) -> np.ndarray:
+        """Energy (J) per move at this cruise speed: [26] or [nz, 26]."""
+        return self.model.edge_cost_table(
+            self.map.resolution, self.map.vertical_resolution, speed_mps, self.wind, nz=self.occ.nz
+        )
+
+    def distance_table(self, climb_weight: float = 1.0) -> np.ndarray:
+        """Length (m) per move; `climb_weight` scales the length of rising moves."""
+        moves = move_vectors_m(self.map.resolution, self.map.vertical_resolution)
+        return np.linalg.norm(moves, axis=1) * np.where(moves[:, 2] > 0, climb_weight, 1.0)
+
+    def full_search(self, table: np.ndarray):
+        """A* over the whole grid from start to goal; NoPathError (explained) if none."""
+        result = lattice_search(self.occ, self.start_cell, self.goal_cell, table)
+        if not result.found:
+            raise self.no_path()
+        return result
+
+    def check_pockets(self) -> None:
+        """Raise NoPathError early if the start or the goal is shut in a small region."""
+        table = self.distance_table()
+        for a, b in ((self.start_cell, self.goal_cell), (self.goal_cell, self.start_cell)):
+            probe = lattice_search(self.occ, a, b, table, max_expansions=POCKET_EXPANSIONS)
+            if probe.found:
+                return
+            if probe.complete:
+                raise self.no_path()
+
+    def no_path(self) -> NoPathError:
+        """Explain why start and goal are not connected (call only when they are not).
+
+        The end whose free region is smaller, if it is small (exhausted within
+        POCKET_EXPANSIONS), is "enclosed"; otherwise, if the two would connect with room above the
+        ceiling, the ceiling is too low; otherwise they are apart.
+        """
+        occ = self.occ
+        lifted_nz = occ.nz + 2
+        lifted = maps.Occupancy(
+            min_free_iz=occ.min_free_iz,
+            max_free_iz=np.full_like(occ.max_free_iz, lifted_nz - 1),
+            nz=lifted_nz,
+        )
+        table = self.distance_table()
+        ceiling = (f"the ceiling ({self.map.ceiling_agl:g} m above ground) is too low: obstacles "
+                   f"plus the {self.clearance_m:g} m clearance reach it")
+        opens = lattice_search(lifted, self.start_cell, self.goal_cell, table).found
+        probes = [
+            (lattice_search(occ, a, b, table, max_expansions=POCKET_EXPANSIONS), name, a)
+            for name, a, b in (("start", self.start_cell, self.goal_cell),
+                               ("goal", self.goal_cell, self.start_cell))
+        ]
+        small = [p for p in probes if p[0].complete]
+        if small:
+            probe, name, cell = min(small, key=lambda p: p[0].expansions)
+            where = _fmt(self.to_metres(np.array([cell]))[0])
+            why = f"; {ceiling} around it" if opens else ""
+            return NoPathError(
+                f"No path from start to goal: the {name} at {where} m is enclosed by "
+                f"obstacles (its free region has only {probe.expansions} voxels){why}."
+            )
+        if opens:
+            return NoPathError(f"No path from start to goal: {ceiling} between them.")
+        return NoPathError(
+            "No path from start to goal: they lie in separate free regions of the map."
+        )
+
+
+def _snap(m: maps.ObstacleMap, occ: maps.Occupancy, point_m: Sequence[float], name: str):
+    """The voxel containing `point_m`, or PlanInputError saying why it cannot be flown."""
+    point = np.asarray(point_m, dtype=np.float64)
+    if point.shape != (3,) or not np.all(np.isfinite(point)):
+        raise PlanInputError(
+            f"The {name} must be 3 finite numbers x, y, z in metres, got {point_m!r}."
+        )
+    width, depth, height = m.extent_m
+    x, y, z = (float(v) for v in point)
+    if not (0.0 <= x < width and 0.0 <= y < depth and 0.0 <= z):
+        raise PlanInputError(
+            f"The {name} {_fmt(point)} m is outside the map, which spans x 0 to {width:g}, "
+            f"y 0 to {depth:g} and z 0 to {height:g} m."
+        )
+    ix, iy, iz = maps.enu_to_cell(m, x, y, z)
+    vres = m.vertical_resolution
+    low, high = int(occ.min_free_iz[iy, ix]), int(occ.max_free_iz[iy, ix])
+    roof_m = float(m.ground[iy, ix]) + m.ceiling_agl
+    if z > roof_m or iz >= occ.nz or (iz > high and low <= high):
+        raise PlanInputError(
+            f"The {name} {_fmt(point)} m is above the ceiling there ({roof_m:g} m above the datum, "
+            f"{m.ceiling_agl:g} m above ground)."
+        )
+    if low > high:
+        raise PlanInputError(
+            f"The {name} {_fmt(point)} m is over an obstacle whose top plus the safety margin "
+            "reaches the ceiling, so no height there can be flown."
+        )
+    if iz < low:
+        raise PlanInputError(
+            f"The {name} {_fmt(point)} m is inside an obstacle or its safety margin; the lowest "
+            f"free height there is z = {low * vres:g} m."
+        )
+    return int(ix), int(iy), int(iz)
+
+
+def make_problem(
+    obstacle_map: maps.ObstacleMap,
+    start_m: Sequence[float],
+    goal_m: Sequence[float],
+    model: EnergyModel,
+    *,
+    clearance_m: float = 2.0,
+    margin_m: float = 1.0,
+    wind: Wind | Sequence[float] | None = None,
+) -> Problem:
+    """Check a request and snap its ends to their voxels.
+
+    Raises
+    ------
+    PlanInputError
+        Start or goal outside the map, inside an obstacle or its margin, or
+        above the ceiling.
+    MapError
+        Negative clearance or margin.
+    """
+    occ = maps.occupancy(obstacle_map, clearance_m=clearance_m, margin_m=margin_m)
+    start = _snap(obstacle_map, occ, start_m, "start")
+    goal = _snap(obstacle_map, occ, goal_m, "goal")
+    return Problem(obstacle_map, occ, start, goal, model, as_wind(wind), clearance_m, margin_m)
+
+
+def move_indices(cells: np.ndarray) -> np.ndarray:
+    """Row in `lattice.MOVES` of each step of a lattice path (int64 [N-1])."""
+    steps = np.diff(np.asarray(cells, dtype=np.int64), axis=0)
+    if np.any(np.abs(steps) > 1) or np.any(np.all(steps == 0, axis=1)):
+        raise ValueError("consecutive cells of a lattice path must be distinct 26-neighbours")
+    return _MOVE_INDEX[(steps[:, 0] + 1) * 9 + (steps[:, 1] + 1) * 3 + (steps[:, 2] + 1)]
+
+
+def path_cost(cells: np.ndarray, table: np.ndarray) -> float:
+    """Sum of the edge costs of a lattice path under a [26] or [nz, 26] table."""
+    if len(cells) < 2:
+        return 0.0
+    table = np.asarray(table, dtype=np.float64).reshape(-1, 26)
+    layers = np.asarray(cells)[:-1, 2] if table.shape[0] > 1 else 0
+    return float(table[layers, move_indices(cells)].sum())

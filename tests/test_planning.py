@@ -1,0 +1,306 @@
+"""The planner: optimality against an independent Dijkstra, legality, refusals, speeds."""
+
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from ecoflight_companion import energy, maps
+from ecoflight_companion.errors import NoPathError, PlanInputError
+from ecoflight_companion.lattice import MOVES
+from ecoflight_companion.planning import ALGORITHMS, plan
+from ecoflight_companion.planning.astar import (
+    heuristic_vertices,
+    lattice_search,
+    octant_vertices,
+)
+from ecoflight_companion.planning.baselines import lattice_line
+from ecoflight_companion.waypoints import segment_is_clear
+
+MODELS = {name: energy.energy_model(name) for name in ("rotorcraft", "paper")}
+WINDS = [None, (3.0, -2.0), energy.Wind(4.0, 1.5, reference_height_m=5.0, shear_exponent=0.3)]
+AWARE = [a for a in ALGORITHMS if a != "direct"]
+
+
+# ----------------------------------------------------------------- an independent reference
+
+
+def reference_cost(occ, table, start, goal):
+    """scipy Dijkstra over every legal edge, built from the move rule as written.
+
+    A move (dx, dy, dz) from a voxel is legal iff every voxel of
+    {ix, ix+dx} x {iy, iy+dy} x {iz, iz+dz} is free; it costs table[iz, k].
+    """
+    nx, ny, nz = occ.nx, occ.ny, occ.nz
+    iz, iy, ix = (a.ravel() for a in np.meshgrid(np.arange(nz), np.arange(ny), np.arange(nx),
+                                                  indexing="ij"))
+
+    def index(x, y, z):
+        return (y * nx + x) * nz + z
+
+    table = np.asarray(table).reshape(-1, 26)
+    rows, cols, weights = [], [], []
+    for k, (dx, dy, dz) in enumerate(MOVES.astype(int)):
+        legal = np.ones(ix.shape, bool)
+        for a in {0, dx}:
+            for b in {0, dy}:
+                for c in {0, dz}:
+                    legal &= occ.is_free(ix + a, iy + b, iz + c)
+        rows.append(index(ix[legal], iy[legal], iz[legal]))
+        cols.append(index(ix[legal] + dx, iy[legal] + dy, iz[legal] + dz))
+        layer = iz[legal] if table.shape[0] > 1 else np.zeros(legal.sum(), int)
+        weights.append(table[layer, k])
+    n = nx * ny * nz
+    graph = coo_matrix((np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))),
+                       shape=(n, n)).tocsr()
+    return dijkstra(graph, indices=index(*start))[index(*goal)]
+
+
+def free_voxels(occ):
+    """All free voxels as (ix, iy, iz) rows."""
+    iz, iy, ix = np.meshgrid(np.arange(occ.nz), np.arange(occ.ny), np.arange(occ.nx),
+                             indexing="ij")
+    free = occ.is_free(ix, iy, iz)
+    return np.column_stack([ix[free], iy[free], iz[free]])
+
+
+def centre(city, cell):
+    return maps.cell_to_enu(city, *(int(c) for c in cell))
+
+
+def open_sky(city):
+    """The same city with room above its tallest block (so start and goal connect)."""
+    return maps.ObstacleMap(city.heights, city.resolution, ceiling_agl=city.ceiling_agl + 8)
+
+
+def low_point(city, occ, x0, x1, y0, y1):
+    """The centre of the lowest free voxel among columns [x0, x1) x [y0, y1)."""
+    window = np.where(occ.max_free_iz >= occ.min_free_iz, occ.min_free_iz, 10**6)[y0:y1, x0:x1]
+    iy, ix = np.unravel_index(np.argmin(window), window.shape)
+    return centre(city, (ix + x0, iy + y0, window[iy, ix]))
+
+
+def small_cases(count, seed=0):
+    """(city, start cell, goal cell, model, wind, speed) with start and goal connected."""
+    rng = np.random.default_rng(seed)
+    made = 0
+    while made < count:
+        density = (0.15, 0.3, 0.45, 0.6)[made % 4]
+        size = int(rng.integers(8, 14))
+        city = maps.random_city(size, size - 1, 9, density, seed=int(rng.integers(1 << 30)),
+                                footprint_cells=(1, 3))
+        occ = maps.occupancy(city, clearance_m=1.0, margin_m=0.0)
+        free = free_voxels(occ)
+        if len(free) < 2:
+            continue
+        start, goal = free[rng.choice(len(free), 2, replace=False)]
+        model = MODELS[("rotorcraft", "paper")[made % 2]]
+        wind = WINDS[(made // 2) % 3]
+        speed = float(rng.uniform(2.0, 12.0))
+        table = model.edge_cost_table(1.0, 1.0, speed, wind, nz=occ.nz)
+        expected = reference_cost(occ, table, start, goal)
+        if not np.isfinite(expected):
+            continue
+        made += 1
+        yield city, occ, start, goal, model, wind, speed, table, expected
+
+
+# ----------------------------------------------------------------- the heuristic
+
+
+def test_heuristic_equals_the_lp_bound_for_asymmetric_costs():
+    rng = np.random.default_rng(3)
+    for _ in range(6):
+        costs = rng.uniform(0.3, 4.0, 26)
+        vertices = heuristic_vertices(costs)
+        by_octant = octant_vertices(costs)
+        for _ in range(25):
+            d = rng.integers(-7, 8, 3).astype(float)
+            lp = linprog(costs, A_eq=MOVES.T.astype(float), b_eq=d, bounds=(0, None)).fun
+            h = max(0.0, float((vertices @ d).max()))
+            o = 4 * (d[0] < 0) + 2 * (d[1] < 0) + (d[2] < 0)
+            h_octant = max(0.0, float((by_octant[o] @ d).max()))
+            assert h <= lp
+            assert h == pytest.approx(lp, rel=1e-7, abs=1e-9)
+            assert h_octant == pytest.approx(h, rel=1e-12, abs=1e-12)
+
+
+def test_heuristic_refuses_non_positive_costs():
+    with pytest.raises(ValueError):
+        heuristic_vertices(np.r_[np.ones(25), 0.0])
+
+
+# ----------------------------------------------------------------- optimality
+
+
+def test_ecoflight_equals_independent_dijkstra_and_beats_baselines_on_60_maps():
+    for city, occ, start, goal, model, wind, speed, table, expected in small_cases(60):
+        core = lattice_search(occ, start, goal, table)
+        assert core.cost == pytest.approx(expected, rel=1e-9)
+        plain = lattice_search(occ, start, goal, table, heuristic=False)
+        assert plain.cost == pytest.approx(expected, rel=1e-9)
+        assert core.expansions <= plain.expansions
+        results = {
+            name: plan(city, centre(city, start), centre(city, goal), model, algorithm=name,
+                       speed=speed, clearance_m=1.0, margin_m=0.0, wind=wind)
+            for name in AWARE
+        }
+        eco = results["ecoflight"]
+        assert eco.lattice_energy_j == pytest.approx(expected, rel=1e-9)
+        for name in AWARE:
+            assert eco.lattice_energy_j <= results[name].lattice_energy_j * (1 + 1e-9), name
+
+
+# ----------------------------------------------------------------- legality
+
+
+def assert_legal(result, occ, city):
+    cells = result.cells.astype(int)
+    steps = np.abs(np.diff(cells, axis=0))
+    assert steps.max() <= 1 and np.all(steps.sum(axis=1) > 0)
+    assert np.all(occ.is_free(cells[:, 0], cells[:, 1], cells[:, 2]))
+    for a, b in zip(cells[:-1], cells[1:]):
+        assert segment_is_clear(occ, a, b)
+    back = np.column_stack(maps.enu_to_cell(city, *result.waypoints_m.T))
+    assert np.array_equal(back[0], cells[0]) and np.array_equal(back[-1], cells[-1])
+    for a, b in zip(back[:-1], back[1:]):
+        assert segment_is_clear(occ, a, b)
+    assert result.energy_j <= result.energy_before_j * (1 + 1e-12)
+    assert result.waypoints_after == len(result.waypoints_m) <= result.waypoints_before
+
+
+@pytest.mark.parametrize("density", [0.3, 0.5])
+def test_every_algorithm_returns_a_legal_path(density):
+    city = open_sky(maps.random_city(50, 44, 24, density, seed=11))
+    occ = maps.occupancy(city)
+    start, goal = low_point(city, occ, 0, 6, 0, 6), low_point(city, occ, 44, 50, 38, 44)
+    for name in ALGORITHMS:
+        result = plan(city, start, goal, MODELS["rotorcraft"], algorithm=name, wind=(2.0, 1.0))
+        assert result.algorithm == name
+        assert result.is_bound == (name == "direct")
+        assert result.energy_j > 0 and result.length_m > 0 and result.duration_s > 0
+        assert result.planning_s > 0
+        if name == "direct":
+            assert len(result.waypoints_m) == 2
+            assert np.array_equal(result.cells, lattice_line(result.cells[0], result.cells[-1]))
+        else:
+            assert_legal(result, occ, city)
+
+
+def test_rise_traverse_climbs_vertically_first():
+    city = open_sky(maps.random_city(40, 40, 30, 0.4, seed=5))
+    occ = maps.occupancy(city)
+    start = low_point(city, occ, 0, 15, 0, 15)
+    goal = (38.5, 38.5, 33.5)
+    assert start[2] < 20
+    result = plan(city, start, goal, MODELS["paper"], algorithm="rise_traverse", speed=5.0)
+    first, second = result.waypoints_m[:2]
+    assert first[:2].tolist() == second[:2].tolist() and second[2] == 33.5
+
+
+def test_a_box_keeps_the_search_inside():
+    city = maps.random_city(30, 30, 12, 0.3, seed=4)
+    occ = maps.occupancy(city, clearance_m=1.0, margin_m=0.0)
+    table = MODELS["paper"].edge_cost_table(1.0, 1.0, 3.0)
+    free = free_voxels(occ)
+    inside = free[(free[:, 0] >= 5) & (free[:, 0] < 20) & (free[:, 1] >= 5) & (free[:, 1] < 20)]
+    box = (5, 20, 5, 20, 0, 12)
+    found = lattice_search(occ, inside[0], inside[-1], table, box=box)
+    if found.found:
+        assert found.cells[:, 0].min() >= 5 and found.cells[:, 0].max() < 20
+        assert found.cells[:, 1].min() >= 5 and found.cells[:, 1].max() < 20
+    limited = lattice_search(occ, inside[0], inside[-1], table, max_expansions=1)
+    assert not limited.found and not limited.complete
+
+
+# ----------------------------------------------------------------- speed
+
+
+def test_auto_speed_is_chosen_with_the_path_and_never_worse_than_max_range():
+    city = open_sky(maps.random_city(60, 50, 25, 0.4, seed=8))
+    occ = maps.occupancy(city)
+    start, goal = low_point(city, occ, 0, 6, 0, 6), low_point(city, occ, 54, 60, 44, 50)
+    model = MODELS["rotorcraft"]
+    auto = plan(city, start, goal, model, wind=(-3.0, 2.0))
+    p = model.profile
+    assert p.min_speed_mps <= auto.cruise_speed_mps <= p.max_speed_mps
+    assert len(auto.speed_trials) >= 2
+    assert auto.energy_j == min(e for _, e in auto.speed_trials)
+    first_speed = auto.speed_trials[0][0]
+    fixed = plan(city, start, goal, model, speed=first_speed, wind=(-3.0, 2.0))
+    assert auto.energy_j <= fixed.energy_j
+    assert model.path_energy_j(auto.waypoints_m, auto.cruise_speed_mps, (-3.0, 2.0)) == \
+        pytest.approx(auto.energy_j, rel=1e-12)
+    # the reported speed is (nearly) the best for the returned waypoints
+    best = energy.path_best_speed_mps(model, auto.waypoints_m, (-3.0, 2.0))
+    assert abs(best - auto.cruise_speed_mps) <= 0.3
+
+
+# ----------------------------------------------------------------- refusals
+
+
+@pytest.fixture(scope="module")
+def walled():
+    """30 x 20 cells, ceiling 20 m; a tall block; and a wall at x = 15 reaching the ceiling."""
+    heights = np.zeros((20, 30), np.float32)
+    heights[2:6, 2:6] = 10.0
+    return maps.ObstacleMap(heights, 1.0, ceiling_agl=20.0)
+
+
+def test_refuses_points_outside_inside_and_above(walled):
+    model = MODELS["paper"]
+    cases = [
+        ((-1.0, 5.0, 5.0), "outside the map"),
+        ((5.0, 25.0, 5.0), "outside the map"),
+        ((3.5, 3.5, 11.0), "inside an obstacle"),
+        ((15.5, 15.5, 20.5), "above the ceiling"),
+    ]
+    for point, words in cases:
+        with pytest.raises(PlanInputError, match=words):
+            plan(walled, point, (25.5, 15.5, 5.5), model)
+        with pytest.raises(PlanInputError, match="goal"):
+            plan(walled, (25.5, 15.5, 5.5), point, model)
+    with pytest.raises(PlanInputError, match="algorithm"):
+        plan(walled, (20.5, 10.5, 5.5), (25.5, 15.5, 5.5), model, algorithm="teleport")
+    with pytest.raises(PlanInputError, match="cruise speed"):
+        plan(walled, (20.5, 10.5, 5.5), (25.5, 15.5, 5.5), model, speed=99.0)
+
+
+def _city_with(heights, ceiling):
+    return maps.ObstacleMap(np.asarray(heights, np.float32), 1.0, ceiling_agl=ceiling)
+
+
+def test_no_path_says_why():
+    model = MODELS["paper"]
+    ring = np.zeros((20, 30), np.float32)
+    ring[3:10, 3:10] = 40.0
+    ring[5:8, 5:8] = 0.0  # a courtyard shut by walls above the ceiling
+    city = _city_with(ring, 20.0)
+    with pytest.raises(NoPathError, match="start .* enclosed"):
+        plan(city, (6.5, 6.5, 3.5), (25.5, 15.5, 3.5), model)
+    with pytest.raises(NoPathError, match="goal .* enclosed"):
+        plan(city, (25.5, 15.5, 3.5), (6.5, 6.5, 3.5), model, algorithm="shortest")
+    wall = np.zeros((20, 30), np.float32)
+    wall[:, 14:16] = 19.0  # 19 m + 2 m clearance > the 20 m ceiling
+    with pytest.raises(NoPathError, match="ceiling .* too low"):
+        plan(_city_with(wall, 20.0), (3.5, 3.5, 3.5), (25.5, 15.5, 3.5), model,
+             algorithm="direct_astar")
+    assert plan(_city_with(wall, 30.0), (3.5, 3.5, 3.5), (25.5, 15.5, 3.5), model,
+                speed=4.0).energy_j > 0
+
+
+def test_same_start_and_goal_is_a_zero_flight(walled):
+    result = plan(walled, (20.5, 10.5, 5.5), (20.5, 10.5, 5.5), MODELS["rotorcraft"])
+    assert result.energy_j == 0.0 and len(result.cells) == 1
+
+
+def test_a_map_file_with_only_heights_and_resolution_plans(tmp_path):
+    heights = np.zeros((24, 24), np.float32)
+    heights[8:16, 8:16] = 12.0
+    path = tmp_path / "bare.npz"
+    np.savez(path, heights=heights, resolution=np.float64(2.0))
+    city = maps.load(path)
+    result = plan(city, (3.0, 3.0, 5.0), (45.0, 45.0, 5.0), MODELS["rotorcraft"])
+    assert result.energy_j > 0
+    assert np.all(result.waypoints_m[:, :2] >= 0) and np.all(result.waypoints_m[:, :2] < 48)
