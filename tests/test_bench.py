@@ -1,0 +1,197 @@
+"""ecoflight-bench on a tiny configuration: files, resume, parallel runs, optimality."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import matplotlib.image
+import numpy as np
+import pytest
+
+from ecoflight_companion import maps
+from ecoflight_companion.bench import RUN_FILE, TRIALS_FILE, main, read_trials
+from ecoflight_companion.benchtrial import (
+    RunConfig,
+    TrialSpec,
+    draw_endpoints,
+    is_legal,
+    make_city,
+    run_trial,
+    without_timings,
+)
+
+TINY = ["--densities", "0.3,0.75", "--speeds", "3,auto", "--trials", "2", "--size", "16x16x8",
+        "--model", "both", "--seed", "7", "--quiet"]
+TINY_COUNT = 2 * 2 * 2 * 2  # densities x speeds x models x trials
+
+
+def bench(out: Path, *extra: str) -> int:
+    return main([*TINY, "--out", str(out), *extra])
+
+
+def contents(out: Path) -> list[dict]:
+    records, _ = read_trials(out / TRIALS_FILE)
+    return [without_timings(r) for r in records]
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> Path:
+    """One uninterrupted tiny run on a two-process pool."""
+    out = tmp_path_factory.mktemp("reference")
+    assert bench(out, "--workers", "2") == 0
+    return out
+
+
+def test_run_writes_trials_summary_and_figures(reference):
+    records, _ = read_trials(reference / TRIALS_FILE)
+    assert len(records) == TINY_COUNT
+    assert {(r["model"], r["density"], r["speed"]) for r in records} == {
+        (m, d, s) for m in ("paper", "rotorcraft") for d in (0.3, 0.75) for s in ("3", "auto")
+    }
+    assert json.loads((reference / RUN_FILE).read_text())["seed"] == 7
+    summary = (reference / "summary.md").read_text()
+    assert "## paper model, density 75%, 3 m/s (2 trials)" in summary
+    assert "Rise and Traverse" in summary and "Direct (bound)" in summary
+    for name in ("grid_paper", "grid_rotorcraft", "saving_paper", "saving_rotorcraft",
+                 "example_city"):
+        image = matplotlib.image.imread(reference / f"{name}.png")
+        assert image.shape[0] > 200 and image.shape[1] > 200
+        assert image.std() > 0.01  # not a blank canvas
+
+
+def test_every_path_judged_and_legal(reference):
+    records, _ = read_trials(reference / TRIALS_FILE)
+    for record in records:
+        for algorithm, entry in record["results"].items():
+            assert entry["status"] == "ok", (algorithm, entry)
+            points = np.asarray(entry["waypoints_m"])
+            assert np.allclose(points[0], record["start_m"]) and np.allclose(
+                points[-1], record["goal_m"])
+            assert entry["energy_j"] > 0 and entry["length_m"] > 0
+            if algorithm == "direct":
+                assert entry["bound"] and entry["legal"] is None
+            else:
+                assert entry["legal"] is True, (algorithm, record["trial"])
+            if record["speed"] != "auto":
+                assert entry["cruise_speed_mps"] == 3.0
+
+
+def test_ecoflight_never_above_an_obstacle_aware_baseline_in_lattice_energy(reference):
+    records, _ = read_trials(reference / TRIALS_FILE)
+    compared = 0
+    for record in records:
+        if record["speed"] == "auto":
+            continue  # each algorithm picks its own speed: different edge costs
+        eco = record["results"]["ecoflight"]["lattice_energy_j"]
+        for algorithm, entry in record["results"].items():
+            if entry["bound"] or algorithm == "ecoflight":
+                continue
+            assert eco <= entry["lattice_energy_j"] * (1 + 1e-9), (algorithm, record["trial"])
+            compared += 1
+    assert compared == (TINY_COUNT // 2) * 3
+
+
+def test_interrupted_then_resumed_equals_uninterrupted(reference, tmp_path):
+    out = tmp_path / "parts"
+    assert bench(out, "--workers", "1", "--max-trials", "5") == 0
+    assert len(read_trials(out / TRIALS_FILE)[0]) == 5
+    assert bench(out, "--workers", "1", "--resume", "--max-trials", "4") == 0
+    # A run killed while writing leaves a torn last line: resume must drop it and go on.
+    with (out / TRIALS_FILE).open("a") as file:
+        file.write('{"model": "paper", "density": 0.3, "spe')
+    assert bench(out, "--workers", "2", "--resume") == 0
+    assert contents(out) == contents(reference)
+
+
+def test_killed_process_resumes_to_the_same_file(reference, tmp_path):
+    out = tmp_path / "killed"
+    command = [sys.executable, "-m", "ecoflight_companion.bench", *TINY, "--out", str(out),
+               "--workers", "1"]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    trials = out / TRIALS_FILE
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and process.poll() is None:
+        if trials.exists() and trials.read_bytes().count(b"\n") >= 2:
+            break
+        time.sleep(0.05)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    done = len(read_trials(trials)[0])
+    assert 2 <= done < TINY_COUNT
+    assert bench(out, "--workers", "1", "--resume") == 0
+    assert contents(out) == contents(reference)
+
+
+def test_existing_run_is_not_overwritten_and_resume_checks_identity(reference, capsys):
+    assert bench(reference) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert main([*TINY, "--out", str(reference), "--resume", "--seed", "8"]) == 2
+    message = capsys.readouterr().err
+    assert message.count("\n") == 1 and RUN_FILE in message
+
+
+@pytest.mark.parametrize("option, value", [("--size", "16x16"), ("--speeds", "0,3"),
+                                           ("--speeds", "3,40"),
+                                           ("--densities", "1.5"), ("--algorithms", "dijkstra")])
+def test_bad_options_are_one_sentence(tmp_path, capsys, option, value):
+    assert main([*TINY, "--out", str(tmp_path), option, value]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1
+    assert option in err or value.split(",")[-1] in err
+    assert not (tmp_path / TRIALS_FILE).exists()
+
+
+def test_trial_depends_only_on_seed_density_and_index():
+    run = RunConfig(seed=3, size=(24, 24, 10))
+    city = make_city(run, 0.5, 4)
+    assert np.array_equal(city.heights, make_city(run, 0.5, 4).heights)
+    assert not np.array_equal(city.heights, make_city(run, 0.5, 5).heights)
+    assert not np.array_equal(city.heights, make_city(RunConfig(seed=4, size=(24, 24, 10)),
+                                                      0.5, 4).heights)
+    a = run_trial(TrialSpec(run, "paper", 0.5, "3", 4))
+    b = run_trial(TrialSpec(run, "rotorcraft", 0.5, "auto", 4))
+    assert a["start_m"] == b["start_m"] and a["goal_m"] == b["goal_m"]  # paired across speeds
+    assert without_timings(a) == without_timings(run_trial(TrialSpec(run, "paper", 0.5, "3", 4)))
+
+
+def test_endpoints_are_free_and_at_least_one_unit_above_the_obstacle_beneath():
+    run = RunConfig(seed=1, size=(30, 30, 12))
+    for trial in range(20):
+        city = make_city(run, 0.75, trial)
+        occupancy = maps.occupancy(city, clearance_m=run.clearance_m, margin_m=run.margin_m)
+        start, goal, _ = draw_endpoints(city, occupancy, run, 0.75, trial)
+        for point in (start, goal):
+            ix, iy, iz = maps.enu_to_cell(city, *point)
+            assert occupancy.is_free(ix, iy, iz)
+            assert point[2] - city.heights[iy, ix] >= 1.0
+
+
+def test_legality_judge_refuses_a_path_through_a_building():
+    heights = np.zeros((5, 5), dtype=np.float32)
+    heights[:, 2] = 10.0  # a wall across the map at x = 2, below a 12 m ceiling
+    city = maps.ObstacleMap(heights, 1.0, ceiling_agl=12.0)
+    occupancy = maps.occupancy(city, clearance_m=1.0, margin_m=0.0)
+    through = np.array([[0, 2, 3], [1, 2, 3], [2, 2, 3], [3, 2, 3], [4, 2, 3]])
+    over = np.array([[0, 2, 10], [1, 2, 11], [2, 2, 11], [3, 2, 11], [4, 2, 10]])
+
+    def centres(cells):
+        return np.column_stack(maps.cell_to_enu(city, *cells.T))
+
+    assert not is_legal(city, occupancy, through, centres(through))
+    assert is_legal(city, occupancy, over, centres(over))
+    # a legal lattice path whose flown shortcut cuts through the wall is refused too
+    assert not is_legal(city, occupancy, over, centres(over[[0, -1]]))
+    assert not is_legal(city, occupancy, over, centres(over) + 0.25)  # not voxel centres
+
+
+def test_dask_local_cluster_gives_the_same_results(reference, tmp_path):
+    distributed = pytest.importorskip(
+        "dask.distributed", reason="dask[distributed] (the 'cluster' extra) is not installed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster:
+        assert bench(tmp_path, "--scheduler", cluster.scheduler_address) == 0
+    assert contents(tmp_path) == contents(reference)
+
