@@ -1,0 +1,86 @@
+"""ecoflight-map from-geojson / from-geotiff: obstacle maps from OpenStreetMap and elevation rasters.
+
+Registered into `ecoflight_companion.cli.map` (listed in its
+`EXTENSION_MODULES`); the conversions themselves are in `geoimport`.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from ecoflight_companion import geoimport, maps
+from ecoflight_companion.cli.common import parse_floats
+from ecoflight_companion.cli.map import Handler, subcommand
+from ecoflight_companion.maps import DEFAULT_CEILING_AGL_M
+
+
+def _add_grid_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--resolution", type=float, default=1.0, help="metres per cell (default 1)")
+    parser.add_argument("--vertical-resolution", type=float,
+                        help="metres per voxel layer (default: --resolution)")
+    parser.add_argument("--ceiling-agl", type=float, default=DEFAULT_CEILING_AGL_M,
+                        help=f"highest allowed flight, m above ground (default {DEFAULT_CEILING_AGL_M:g})")
+    parser.add_argument("-o", "--output", required=True, help="the .npz map to write")
+
+
+def _wrote(args: argparse.Namespace, city: maps.ObstacleMap, summary: str) -> int:
+    maps.save(city, args.output)
+    width_m, depth_m, _ = city.extent_m
+    lat, lon, alt = city.origin
+    print(f"wrote {args.output}: {city.nx} x {city.ny} cells ({width_m:g} x {depth_m:g} m) at "
+          f"{city.resolution:g} m, origin {lat:.7f}, {lon:.7f}, {alt:.2f} m AMSL")
+    print(summary)
+    return 0
+
+
+@subcommand("from-geojson", "rasterise OpenStreetMap building footprints (GeoJSON) into a map")
+def _configure_geojson(parser: argparse.ArgumentParser) -> Handler:
+    parser.add_argument("file", help="GeoJSON of buildings (Overpass turbo, osmium, osmtogeojson export)")
+    parser.add_argument("--bbox", help="lat0,lon0,lat1,lon1: keep only this box (the map covers it)")
+    parser.add_argument("--default-height", type=float, default=geoimport.DEFAULT_HEIGHT_M,
+                        help=f"height of a building without tags, m (default {geoimport.DEFAULT_HEIGHT_M:g})")
+    parser.add_argument("--level-height", type=float, default=geoimport.DEFAULT_LEVEL_HEIGHT_M,
+                        help=f"metres per building level (default {geoimport.DEFAULT_LEVEL_HEIGHT_M:g})")
+    parser.add_argument("--margin", type=float, default=geoimport.DEFAULT_MARGIN_M,
+                        help="open metres kept around the buildings without --bbox "
+                             f"(default {geoimport.DEFAULT_MARGIN_M:g})")
+    parser.add_argument("--datum-alt", type=float, default=0.0,
+                        help="ground altitude, m AMSL, written to the origin (default 0)")
+    _add_grid_options(parser)
+    return _from_geojson
+
+
+def _from_geojson(args: argparse.Namespace) -> int:
+    bbox = tuple(parse_floats(args.bbox, "--bbox", 4)) if args.bbox else None
+    city, report = geoimport.geojson_to_map(
+        geoimport.read_geojson(args.file),
+        name=args.file,
+        resolution_m=args.resolution,
+        bbox=bbox,
+        default_height_m=args.default_height,
+        level_height_m=args.level_height,
+        margin_m=args.margin,
+        datum_alt_amsl_m=args.datum_alt,
+        vertical_resolution_m=args.vertical_resolution,
+        ceiling_agl_m=args.ceiling_agl,
+    )
+    return _wrote(args, city, report.summary())
+
+
+@subcommand("from-geotiff", "resample a surface model GeoTIFF (and a terrain model) into a map")
+def _configure_geotiff(parser: argparse.ArgumentParser) -> Handler:
+    parser.add_argument("dsm", help="digital surface model GeoTIFF (metres, any CRS)")
+    parser.add_argument("--dtm", help="digital terrain model GeoTIFF, gives the ground (optional)")
+    _add_grid_options(parser)
+    return _from_geotiff
+
+
+def _from_geotiff(args: argparse.Namespace) -> int:
+    city, report = geoimport.geotiff_to_map(
+        args.dsm,
+        args.dtm,
+        resolution_m=args.resolution,
+        vertical_resolution_m=args.vertical_resolution,
+        ceiling_agl_m=args.ceiling_agl,
+    )
+    return _wrote(args, city, report.summary())
