@@ -16,6 +16,7 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import matplotlib
@@ -25,7 +26,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ecoflight_companion import maps  # noqa: E402
-from ecoflight_companion.mission import read_plan  # noqa: E402
+from ecoflight_companion.missionfiles import read_plan  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CITY = ROOT / "missions" / "city.npz"
@@ -69,8 +70,9 @@ def draw(city: maps.ObstacleMap, plan_path: Path, png: Path) -> None:
     axes.plot(x, y, "-o", color="tab:green", markersize=4, label="EcoFlight mission")
     axes.plot(x[:1], y[:1], "^", color="tab:blue", markersize=10, label="home")
     axes.plot(x[-1:], y[-1:], "*", color="tab:red", markersize=14, label="goal")
-    axes.set(xlabel="east (m)", ylabel="north (m)", title=f"{plan_path.name}: "
-             f"{mission.summary.distance_m:.0f} m, {mission.summary.energy_j / 3600:.2f} Wh")
+    axes.set(xlabel="east (m)", ylabel="north (m)",
+             title=f"{plan_path.name}: {mission.summary.distance_m:.0f} m, "
+                   f"{mission.summary.waypoint_count} waypoints")
     axes.legend(loc="upper left")
     figure.savefig(png, dpi=100, bbox_inches="tight")
     plt.close(figure)
@@ -86,10 +88,11 @@ def main() -> int:
     port = free_udp_port()
 
     print(f"starting sitl-mock (PX4) at {lat:.6f}, {lon:.6f} on udp 127.0.0.1:{port}")
+    mock_log = tempfile.TemporaryFile(mode="w+")  # shown only if something goes wrong
     mock = subprocess.Popen(
         [*program("sitl-mock", "sitl_mock"), "--out", f"udp:127.0.0.1:{port}",
          "--flavour", "px4", "--home", f"{lat:.7f},{lon:.7f},{alt:.2f}"],
-        stdout=subprocess.DEVNULL,
+        stdout=mock_log, stderr=subprocess.STDOUT,
     )
     try:
         command = [*program("ecoflight-upload", "ecoflight_companion.cli.upload"),
@@ -103,6 +106,9 @@ def main() -> int:
     if code == 0:
         draw(city, OUT, PNG)
         print(f"path drawn in {PNG.relative_to(ROOT)}")
+    else:
+        mock_log.seek(0)
+        print(f"the mock autopilot said:\n{mock_log.read()}", file=sys.stderr)
     return code
 
 

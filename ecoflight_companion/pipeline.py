@@ -1,0 +1,582 @@
+"""The one flow both programs run: map + goal + vehicle -> a verified mission on the vehicle.
+
+In steps, each reported to a `progress` callback (no printing here):
+
+1. `upload` loads the map and the drone profile and lets the planner check
+   the goal and speed, before any link: a bad goal costs no connection and
+   sends nothing; then it connects and reads the vehicle (`link.Link.state`:
+   flavour, home, position, battery);
+2. `prepare` (pure, picklable: the daemon runs it in a process pool) takes
+   the start from the vehicle unless one is given, refusing one outside the
+   map (a vehicle on the ground starts from the lowest free layer above it,
+   where its take-off item takes it), plans with EcoFlight at the
+   energy-best cruise speed (or the one asked) and builds the mission for
+   the vehicle's flavour; energy and duration are those of the mission as
+   flown, take-off and landing included;
+3. `deliver` writes the .plan and .waypoints before anything can go wrong on
+   the link (nothing planned is ever lost), checks the battery against the
+   vehicle's reported charge (InsufficientBattery unless `force`), downloads
+   the vehicle's mission and writes it as a backup, uploads with progress,
+   reads back and compares (`link.compare_missions`); on a failure it puts
+   the backup back, retrying while the link is silent, and raises
+   LinkError / VerificationError saying whether that worked and where the
+   files are;
+4. with `start_mission`, `upload` then arms, starts and follows the mission
+   to its end, and measures the energy the battery says it used.
+
+`dry_run` stops before the upload (the backup is still taken: it reads,
+never writes, the vehicle). Only the named errors of
+`ecoflight_companion.errors` come out.
+
+Example
+-------
+>>> result = run(UploadRequest(map_path="missions/city.npz", goal_m=(574.5, 574.5, 30.0)))
+>>> result.verified, result.plan_path
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from ecoflight_companion import link as mavlink
+from ecoflight_companion import maps
+from ecoflight_companion.energy import (
+    BatteryReport,
+    DroneProfile,
+    battery_check,
+    default_profile,
+    energy_model,
+    load_profile,
+)
+from ecoflight_companion.errors import (
+    InsufficientBattery,
+    MapError,
+    LinkError,
+    PlanInputError,
+    VerificationError,
+)
+from ecoflight_companion.mission import Mission, build_mission, resequence, summarize
+from ecoflight_companion.missionfiles import default_mission_path, write_plan, write_waypoints
+from ecoflight_companion.planning import PlanResult, check_speed, make_problem, plan
+
+#: Below this height above home the vehicle counts as on the ground (it takes off first).
+ON_GROUND_BELOW_M = 1.0
+DEFAULT_OUT_DIR = Path("missions")
+
+
+@dataclass(frozen=True)
+class UploadRequest:
+    """What to fly and where to send it; the options of `ecoflight-upload`.
+
+    goal_m and start_m are ENU metres in the map's frame; start_m None means
+    "where the vehicle is". speed is "auto" (energy-best) or m/s. out is a
+    directory, or a file name whose stem names the written files.
+    """
+
+    map_path: str | Path
+    goal_m: tuple[float, float, float]
+    url: str = mavlink.DEFAULT_URL
+    start_m: tuple[float, float, float] | None = None
+    profile_path: str | Path | None = None
+    speed: str | float = "auto"
+    wind: tuple[float, float] = (0.0, 0.0)
+    end: str = "land"
+    reserve_pct: float = 20.0
+    out: str | Path = DEFAULT_OUT_DIR
+    dry_run: bool = False
+    start_mission: bool = False
+    force: bool = False
+    timeout_s: float = 10.0
+    #: How long to keep trying to put the backup back while the link is silent.
+    restore_timeout_s: float = 30.0
+
+
+@dataclass(frozen=True)
+class Step:
+    """One progress report: a step's name, a line for people, and 0..1 where it has one."""
+
+    name: str
+    detail: str
+    fraction: float | None = None
+
+
+Progress = Callable[[Step], None]
+
+
+@dataclass
+class UploadResult:
+    """Everything the flow found and did (files, figures, timings in seconds)."""
+
+    url: str
+    flavour: str
+    start_m: tuple[float, float, float]
+    goal_m: tuple[float, float, float]
+    plan: PlanResult
+    mission: Mission
+    energy_j: float  # the flown mission: take-off, the path, landing (or return)
+    duration_s: float
+    capacity_wh: float
+    charge_fraction: float | None
+    plan_path: Path
+    waypoints_path: Path
+    battery: BatteryReport | None = None
+    backup_path: Path | None = None
+    uploaded: bool = False
+    verified: bool = False
+    warnings: list[str] = field(default_factory=list)
+    timings_s: dict[str, float] = field(default_factory=dict)
+    flight: mavlink.FlightReport | None = None
+    flight_energy_j: float | None = None
+
+    def summary(self) -> dict:
+        """The result as one JSON-ready dict (SI units, plus Wh and % for people)."""
+        p = self.plan
+        return {
+            "verified": self.verified,
+            "uploaded": self.uploaded,
+            "url": self.url,
+            "flavour": self.flavour,
+            "start_m": [round(v, 2) for v in self.start_m],
+            "goal_m": [round(v, 2) for v in self.goal_m],
+            "energy_j": round(self.energy_j, 1),
+            "energy_wh": round(self.energy_j / 3600.0, 3),
+            "path_energy_j": round(float(p.energy_j), 1),
+            "battery_pct": None if self.battery is None
+            else round(100.0 * self.battery.energy_wh / self.capacity_wh, 1),
+            "battery_share_of_usable": None if self.battery is None
+            else round(self.battery.share_of_usable, 3),
+            "charge_pct": None if self.charge_fraction is None
+            else round(100.0 * self.charge_fraction, 1),
+            "distance_m": round(float(p.length_m), 1),
+            "duration_s": round(self.duration_s, 1),
+            "cruise_speed_mps": round(float(p.cruise_speed_mps), 2),
+            "waypoints": int(len(p.waypoints_m)),
+            "mission_items": len(self.mission.items),
+            **{f"{name}_ms": round(1000.0 * self.timings_s.get(name, 0.0), 1)
+               for name in ("load", "connect", "planning", "upload")},
+            "plan_file": str(self.plan_path),
+            "waypoints_file": str(self.waypoints_path),
+            "backup_file": None if self.backup_path is None else str(self.backup_path),
+            "warnings": list(self.warnings),
+            "flight": None if self.flight is None else {
+                "items_reached": list(self.flight.items_reached),
+                "duration_s": round(self.flight.duration_s, 1),
+                "energy_j": None if self.flight_energy_j is None
+                else round(self.flight_energy_j, 1),
+            },
+        }
+
+
+def _noop(step: Step) -> None:
+    pass
+
+
+def output_paths(request: UploadRequest) -> tuple[Path, Path, Path]:
+    """The .plan, .waypoints and backup .plan to write for one run.
+
+    `request.out` is a directory (a fresh name from the map, goal and time,
+    `missionfiles.default_mission_path`), or a file name ending in .plan or
+    .waypoints whose stem names the three files.
+    """
+    out = Path(request.out)
+    if out.suffix in (".plan", ".waypoints"):
+        base = out.with_suffix("")
+    else:
+        base = default_mission_path(out, request.map_path, request.goal_m,
+                                    datetime.now(timezone.utc)).with_suffix("")
+    return (base.with_suffix(".plan"), base.with_suffix(".waypoints"),
+            base.with_name(base.name + ".backup.plan"))
+
+
+def start_from_vehicle(
+    obstacle_map: maps.ObstacleMap, occ: maps.Occupancy, position: tuple[float, float, float],
+    relative_alt_m: float,
+) -> tuple[tuple[float, float, float], bool]:
+    """Where to plan from for a vehicle at `position` (lat, lon, alt_amsl), and whether it
+    is on the ground (then: the lowest free layer above it, where it takes off to).
+
+    Raises PlanInputError if the vehicle is outside the map.
+    """
+    x, y, z = maps.geodetic_to_enu(obstacle_map, *position)
+    width_m, depth_m, _ = obstacle_map.extent_m
+    if not (0.0 <= x < width_m and 0.0 <= y < depth_m):
+        raise PlanInputError(
+            f"the vehicle is at x={x:.1f}, y={y:.1f} m, outside the map, which spans "
+            f"x 0..{width_m:g} and y 0..{depth_m:g} m; give --start or move the vehicle."
+        )
+    on_ground = relative_alt_m < ON_GROUND_BELOW_M
+    if on_ground:
+        # Take-off brings the vehicle straight up to the lowest layer it may fly in.
+        ix, iy, _ = maps.enu_to_cell(obstacle_map, x, y, 0.0)
+        iz = int(occ.min_free_iz[iy, ix])
+        z = maps.cell_to_enu(obstacle_map, ix, iy, iz)[2]
+    return (float(x), float(y), float(z)), on_ground
+
+
+def flown_path_m(obstacle_map: maps.ObstacleMap, waypoints_m: np.ndarray,
+                 home: tuple[float, float, float], *, on_ground: bool, end: str) -> np.ndarray:
+    """The polyline the vehicle really flies: the planned waypoints plus the vertical
+    take-off from the ground and the landing (or the return home for "rtl"), so the
+    energy and the battery check cover the whole mission.
+
+    RTL is taken as a straight line home at the last waypoint's height (the
+    autopilot's own return altitude and route are not known here).
+    """
+    points = [np.asarray(waypoints_m, dtype=np.float64)]
+    first, last = points[0][0], points[0][-1]
+    if on_ground:
+        points.insert(0, [[first[0], first[1], maps.ground_at(obstacle_map, first[0], first[1])]])
+    if end == "land":
+        points.append([[last[0], last[1], maps.ground_at(obstacle_map, last[0], last[1])]])
+    elif end == "rtl":
+        home_x, home_y, _ = maps.geodetic_to_enu(obstacle_map, *home)
+        points.append([[home_x, home_y, last[2]],
+                       [home_x, home_y, maps.ground_at(obstacle_map, home_x, home_y)]])
+    return np.concatenate(points)
+
+
+class _Clock:
+    """Wall time per step (summed over repeats), for the summary and the benchmark."""
+
+    def __init__(self, timings_s: dict[str, float] | None = None) -> None:
+        self.timings_s: dict[str, float] = {} if timings_s is None else timings_s
+
+    @contextmanager
+    def measure(self, name: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings_s[name] = self.timings_s.get(name, 0.0) + time.perf_counter() - t0
+
+
+@dataclass(frozen=True, eq=False)
+class Prepared:
+    """A planned mission, ready to deliver: what `prepare` computes from the vehicle's state.
+
+    energy_j and duration_s are those of the flown mission (`flown_path_m`:
+    take-off, path, landing or return), at the plan's cruise speed.
+    """
+
+    start_m: tuple[float, float, float]
+    on_ground: bool
+    plan: PlanResult
+    mission: Mission
+    energy_j: float
+    duration_s: float
+
+
+def prepare(obstacle_map: maps.ObstacleMap, profile: DroneProfile,
+            state: mavlink.VehicleState, request: UploadRequest) -> Prepared:
+    """Plan from the vehicle's state to the goal and build its mission (no I/O).
+
+    A pure function of picklable values, so the daemon can run it in a
+    process pool while its event loop keeps the link alive.
+
+    Parameters
+    ----------
+    obstacle_map : maps.ObstacleMap
+        With an origin (the mission is in latitude and longitude).
+    profile : DroneProfile
+    state : link.VehicleState
+        Flavour, home and position as the vehicle reported them.
+    request : UploadRequest
+        goal_m, start_m (None: from the vehicle), speed, wind, end.
+
+    Returns
+    -------
+    Prepared
+
+    Raises
+    ------
+    PlanInputError
+        The start (the vehicle, or request.start_m) or the goal cannot be flown.
+    NoPathError
+        No path joins them.
+    MissionError
+        The path cannot become a mission (e.g. home on a rooftop).
+
+    Example
+    -------
+    >>> prepared = prepare(city, default_profile(), state, UploadRequest("city.npz", (90, 80, 20)))
+    >>> prepared.mission.flavour == state.flavour
+    True
+    """
+    model = energy_model("rotorcraft", profile)
+    if request.start_m is None:
+        start_m, on_ground = start_from_vehicle(
+            obstacle_map, maps.occupancy(obstacle_map), state.position, state.relative_alt_m)
+    else:
+        start_m, on_ground = request.start_m, state.relative_alt_m < ON_GROUND_BELOW_M
+    planned = plan(obstacle_map, start_m, request.goal_m, model, speed=request.speed,
+                   wind=request.wind)
+    flown_m = flown_path_m(obstacle_map, planned.waypoints_m, state.home,
+                           on_ground=on_ground, end=request.end)
+    energy_j = model.path_energy_j(flown_m, planned.cruise_speed_mps, request.wind)
+    duration_s = model.path_duration_s(flown_m, planned.cruise_speed_mps, request.wind)
+    mission = build_mission(
+        planned.waypoints_m, obstacle_map, state.home, planned.cruise_speed_mps,
+        on_ground=on_ground, end=request.end, flavour=state.flavour,
+        energy_j=energy_j, duration_s=duration_s,
+    )
+    return Prepared(start_m, on_ground, planned, mission, energy_j, duration_s)
+
+
+async def deliver(vehicle: mavlink.Link, prepared: Prepared, state: mavlink.VehicleState,
+                  profile: DroneProfile, request: UploadRequest, progress: Progress = _noop,
+                  *, timings_s: dict[str, float] | None = None) -> UploadResult:
+    """Write the mission's files, check the battery, back up, upload, verify (or restore).
+
+    Parameters
+    ----------
+    vehicle : link.Link
+        The connected vehicle `state` was read from.
+    prepared : Prepared
+        From `prepare`.
+    state : link.VehicleState
+        Its battery is checked against the mission's energy.
+    profile : DroneProfile
+    request : UploadRequest
+        out, reserve_pct, force, dry_run, url, timeout_s, restore_timeout_s.
+    progress : callable(Step)
+    timings_s : dict, optional
+        Timings so far (seconds by step), carried into the result.
+
+    Returns
+    -------
+    UploadResult
+        verified (False only for a dry run).
+
+    Raises
+    ------
+    InsufficientBattery
+        Unless request.force; the files are written first, nothing is uploaded.
+    LinkError, VerificationError
+        After the restore attempt; the message says how it went and names the files.
+    """
+    clock = _Clock(timings_s)
+    plan_path, waypoints_path, backup_path = output_paths(request)
+    write_plan(prepared.mission, plan_path)
+    write_waypoints(prepared.mission, waypoints_path)
+    progress(Step("files", f"mission written to {plan_path} and {waypoints_path}"))
+    result = UploadResult(
+        url=request.url, flavour=state.flavour, start_m=prepared.start_m, goal_m=request.goal_m,
+        plan=prepared.plan, mission=prepared.mission, energy_j=prepared.energy_j,
+        duration_s=prepared.duration_s, capacity_wh=profile.battery_capacity_wh,
+        charge_fraction=state.battery.remaining_fraction,
+        plan_path=plan_path, waypoints_path=waypoints_path, timings_s=clock.timings_s,
+    )
+    result.battery = _battery(prepared.energy_j, profile, state.battery, request, result)
+    with clock.measure("upload"):
+        previous = await vehicle.download_mission()
+        write_plan(Mission(items=tuple(previous), flavour=state.flavour, home=state.home,
+                           summary=summarize(previous, state.home)), backup_path)
+        result.backup_path = backup_path
+        progress(Step("backup", f"previous mission ({len(previous)} items) kept in {backup_path}"))
+        if request.dry_run:
+            result.warnings.append("dry run: nothing was uploaded")
+            return result
+        await _upload_and_verify(vehicle, prepared.mission, previous, request, result, progress)
+    return result
+
+
+async def upload(request: UploadRequest, progress: Progress = _noop) -> UploadResult:
+    """The whole flow of `ecoflight-upload`: load, connect, `prepare`, `deliver`, fly.
+
+    Parameters
+    ----------
+    request : UploadRequest
+    progress : callable(Step)
+        Called at each step and as the upload advances (fraction 0..1).
+
+    Returns
+    -------
+    UploadResult
+        ``verified`` is True when the vehicle holds the planned mission
+        (always False for a dry run); ``flight`` is set with start_mission.
+
+    Raises
+    ------
+    MapError, ProfileError, PlanInputError, MissionError
+        Bad input (exit 2); a bad goal, speed or map is refused before any
+        connection, so nothing is sent.
+    NoPathError
+        No path joins start and goal (exit 3).
+    InsufficientBattery
+        The mission needs more than the usable charge (exit 4); the mission
+        files are written, nothing is uploaded.
+    LinkError
+        No autopilot, a refused or abandoned upload (exit 5); the message
+        says whether the previous mission was put back, and names the files.
+    VerificationError
+        The vehicle holds something else than what was sent (exit 6), after
+        the same restore attempt.
+
+    Example
+    -------
+    >>> result = asyncio.run(upload(UploadRequest("missions/city.npz", (574.5, 574.5, 30))))
+    >>> result.verified
+    True
+    """
+    clock = _Clock()
+    with clock.measure("load"):
+        obstacle_map = maps.load(request.map_path)
+        if obstacle_map.origin is None:
+            raise MapError(f"{request.map_path}: the map has no 'origin' (lat_deg, lon_deg, "
+                           f"alt_amsl_m), so it can be planned on but not flown; add one.")
+        profile = (default_profile() if request.profile_path is None
+                   else load_profile(request.profile_path))
+        model = energy_model("rotorcraft", profile)
+        # The planner's own checks, before any link: a bad goal or speed sends nothing.
+        check_speed(request.speed, model)
+        make_problem(obstacle_map, request.start_m or request.goal_m, request.goal_m, model)
+    progress(Step("map", f"map {request.map_path}: {obstacle_map.nx} x {obstacle_map.ny} cells"))
+
+    progress(Step("connect", f"connecting to {request.url}"))
+    with clock.measure("connect"):
+        vehicle = await mavlink.connect(request.url, timeout_s=request.timeout_s)
+    async with vehicle:
+        with clock.measure("connect"):
+            state = await vehicle.state()
+        progress(Step("vehicle", f"{state.flavour} at {request.url}, home "
+                                 f"{state.home[0]:.6f}, {state.home[1]:.6f}"))
+        with clock.measure("planning"):
+            prepared = prepare(obstacle_map, profile, state, request)
+        progress(Step("plan", f"planned {prepared.plan.length_m:.0f} m, "
+                              f"{prepared.energy_j / 3600:.2f} Wh at "
+                              f"{prepared.plan.cruise_speed_mps:.1f} m/s"))
+        result = await deliver(vehicle, prepared, state, profile, request, progress,
+                               timings_s=clock.timings_s)
+        if request.start_mission and not request.dry_run:
+            await _fly(vehicle, request, result, profile, progress)
+    return result
+
+
+def _battery(energy_j: float, profile: DroneProfile, battery: mavlink.Battery,
+             request: UploadRequest, result: UploadResult) -> BatteryReport | None:
+    """The battery check against the vehicle's charge; None if it had to be skipped."""
+    charge = battery.remaining_fraction
+    if charge is None:
+        result.warnings.append("the vehicle does not report its charge: assumed full")
+        charge = 1.0
+    try:
+        return battery_check(energy_j, profile, charge_fraction=min(max(charge, 0.0), 1.0),
+                             reserve_pct=request.reserve_pct)
+    except InsufficientBattery as error:
+        if not request.force:
+            raise InsufficientBattery(
+                f"{str(error).rstrip('.')}; nothing was uploaded, the mission is in "
+                f"{result.plan_path}.") from None
+        result.warnings.append(f"forced past the battery check: {error}")
+        return None
+
+
+async def _upload_and_verify(vehicle: mavlink.Link, mission: Mission, previous: list,
+                             request: UploadRequest, result: UploadResult,
+                             progress: Progress) -> None:
+    """Upload, read back, compare; on failure restore `previous` and raise."""
+    def on_upload(fraction: float) -> None:
+        progress(Step("upload", f"upload {fraction:.0%}", fraction))
+
+    try:
+        await vehicle.upload_mission(mission.items, on_upload)
+        result.uploaded = True
+        progress(Step("verify", "reading the mission back"))
+        differences = mavlink.compare_missions(
+            mission.items, await vehicle.download_mission(), vehicle.flavour)
+    except LinkError as error:
+        failure, differences = error, None
+    else:
+        if not differences:
+            result.verified = True
+            progress(Step("verify", f"verified: the vehicle holds the {len(mission.items)} items"))
+            return
+        failure = VerificationError(
+            f"the mission read back from {request.url} differs from the one sent "
+            f"({'; '.join(differences[:3])})")
+    restored = await _restore(vehicle, previous, request, progress)
+    files = f"the new mission is in {result.plan_path}, the previous one in {result.backup_path}"
+    raise type(failure)(f"{str(failure).rstrip('.')}; {restored}; {files}.")
+
+
+async def _restore(vehicle: mavlink.Link, previous: list, request: UploadRequest,
+                   progress: Progress) -> str:
+    """Put `previous` back on the vehicle, retrying while the link is silent; says how it went."""
+    progress(Step("restore", f"putting the previous mission ({len(previous)} items) back"))
+    deadline = time.monotonic() + request.restore_timeout_s
+    attempt_timeout_s = min(request.timeout_s, 5.0)
+    while True:
+        try:
+            # One try per pass: this loop is the retry, bounded by the deadline.
+            held = await vehicle.download_mission(attempt_timeout_s, attempts=1)
+            if not mavlink.compare_missions(previous, held, vehicle.flavour):
+                return "the vehicle holds its previous mission"
+            if previous:
+                # As downloaded, the current flag may sit anywhere or nowhere; an upload
+                # needs it on exactly one item (MAVSDK: CURRENT_INVALID otherwise).
+                await vehicle.upload_mission(resequence(previous), timeout_s=attempt_timeout_s,
+                                             attempts=1)
+            else:
+                await vehicle.clear_mission(attempt_timeout_s)
+            held = await vehicle.download_mission(attempt_timeout_s, attempts=1)
+            if not mavlink.compare_missions(previous, held, vehicle.flavour):
+                return "the previous mission was put back and verified"
+        except LinkError:
+            pass  # silent or busy: try again until the deadline
+        if time.monotonic() >= deadline:
+            return (f"the previous mission could NOT be put back within "
+                    f"{request.restore_timeout_s:g} s")
+        await asyncio.sleep(0.5)
+
+
+async def _fly(vehicle: mavlink.Link, request: UploadRequest, result: UploadResult,
+               profile: DroneProfile, progress: Progress) -> None:
+    """Arm, start, follow to the end; record the energy the battery says was used."""
+    await vehicle.wait_position_fix()
+    progress(Step("flight", "arming and starting the mission"))
+
+    def on_item(current: int, total: int) -> None:
+        progress(Step("flight", f"mission item {current} of {total}", current / max(total, 1)))
+
+    # Generous: the mission's own duration three times over, plus take-off and landing.
+    flight = await vehicle.fly_mission(
+        len(result.mission.items), on_item, until_disarmed=request.end != "loiter",
+        timeout_s=3.0 * result.duration_s + 120.0)
+    result.flight = flight
+    result.flight_energy_j = flight_energy_j(flight, profile)
+    progress(Step("flight", f"mission done in {flight.duration_s:.0f} s"))
+
+
+def flight_energy_j(flight: mavlink.FlightReport, profile: DroneProfile) -> float | None:
+    """The energy the battery reports spent during a flight, in joules (None if unreported).
+
+    From charge drawn (Ah) times the mean voltage where the vehicle reports
+    both, otherwise from the fall in remaining charge times the capacity.
+    """
+    a, b = flight.battery_start, flight.battery_end
+    if None not in (a.consumed_ah, b.consumed_ah, a.voltage_v, b.voltage_v):
+        return (b.consumed_ah - a.consumed_ah) * 0.5 * (a.voltage_v + b.voltage_v) * 3600.0
+    if None not in (a.remaining_fraction, b.remaining_fraction):
+        return (a.remaining_fraction - b.remaining_fraction) * profile.battery_capacity_wh * 3600.0
+    return None
+
+
+def run(request: UploadRequest, progress: Progress = _noop) -> UploadResult:
+    """`upload` for synchronous callers (the CLI)."""
+    return asyncio.run(upload(request, progress))
+
+
+__all__ = [
+    "UploadRequest", "UploadResult", "Prepared", "Step", "Progress", "prepare", "deliver",
+    "upload", "run",
+    "output_paths", "start_from_vehicle", "flown_path_m", "flight_energy_j",
+    "ON_GROUND_BELOW_M", "DEFAULT_OUT_DIR",
+]
