@@ -1,0 +1,401 @@
+"""The daemon's HTTP JSON API (aiohttp): routes, strict body schemas, errors, token, OpenAPI.
+
+Every answer is JSON. An error is ``{"error": "<one sentence>"}`` with the
+status that says whose fault it is:
+
+====  ===============================================================
+400   the body is not JSON, not an object, has unknown keys or a bad value
+401   a token is configured and the request has none or another one
+404   no such route or mission; 405 wrong method
+413   the body is larger than the limit
+422   the goal cannot be flown: off the map, in a building, no path, battery
+502   the mission read back from the vehicle differs from the one sent
+503   the vehicle link is down, or the autopilot did not answer or refused
+500   a bug: the sentence says so, the log has the traceback
+====  ===============================================================
+
+Clients never name a file: missions are named by the ids the daemon gives.
+The app talks to a `Service` (daemon.py) through the methods listed in
+`ServiceProtocol`; it holds no state of its own.
+"""
+
+from __future__ import annotations
+
+import hmac
+import json
+import logging
+import math
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+from aiohttp import web
+
+from ecoflight_companion.errors import (
+    EcoFlightError,
+    InputError,
+    InsufficientBattery,
+    LinkError,
+    NoPathError,
+    VerificationError,
+)
+from ecoflight_companion.mission import ENDINGS as END_ACTIONS
+
+#: Largest request body accepted, bytes (a goal is well under 200).
+MAX_BODY_BYTES = 16 * 1024
+_log = logging.getLogger(__name__)
+_MAX_BODY = web.AppKey("max_body_bytes", int)
+
+
+class BadRequest(InputError):
+    """A request body that does not follow the schema (HTTP 400)."""
+
+
+@dataclass(frozen=True)
+class GoalRequest:
+    """A validated POST /v1/goals body.
+
+    Exactly one of goal_m (local ENU metres) and goal_geodetic (lat_deg,
+    lon_deg, alt_rel_m above home) is set. speed is "auto" or m/s.
+    """
+
+    goal_m: tuple[float, float, float] | None
+    goal_geodetic: tuple[float, float, float] | None
+    speed: str | float = "auto"
+    end: str = "land"
+    start_mission: bool = False
+
+    def to_json(self) -> dict:
+        """The request as it was accepted (written to the state dir)."""
+        goal = (list(self.goal_m) if self.goal_m is not None else
+                dict(zip(("lat", "lon", "alt_rel"), self.goal_geodetic)))
+        return {"goal": goal, "speed": self.speed, "end": self.end,
+                "start_mission": self.start_mission}
+
+
+def _number(value: object) -> bool:
+    return (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value))
+
+
+def parse_goal(body: object) -> GoalRequest:
+    """Validate a POST /v1/goals body.
+
+    Parameters
+    ----------
+    body : object
+        The decoded JSON: ``{"goal": [x, y, z]}`` or ``{"goal": {"lat": .., "lon": ..,
+        "alt_rel": ..}}``, optionally "speed" ("auto" or m/s > 0), "end"
+        (land, loiter, rtl) and "start_mission" (bool). No other keys.
+
+    Returns
+    -------
+    GoalRequest
+
+    Raises
+    ------
+    BadRequest
+        One sentence naming the key, the value and what was expected.
+
+    Example
+    -------
+    >>> parse_goal({"goal": [10, 20, 30], "speed": 8}).goal_m
+    (10.0, 20.0, 30.0)
+    """
+    if not isinstance(body, dict):
+        raise BadRequest(f"the body must be a JSON object, got {type(body).__name__}.")
+    unknown = sorted(set(body) - {"goal", "speed", "end", "start_mission"})
+    if unknown:
+        raise BadRequest(f"unknown key {unknown[0]!r}; expected goal, speed, end, start_mission.")
+    if "goal" not in body:
+        raise BadRequest("the key 'goal' is missing; expected [x, y, z] or "
+                         "{\"lat\", \"lon\", \"alt_rel\"}.")
+    goal = body["goal"]
+    goal_m = goal_geodetic = None
+    if isinstance(goal, list):
+        if len(goal) != 3 or not all(_number(v) for v in goal):
+            raise BadRequest(f"goal {goal!r} must be three finite numbers [x, y, z] in metres.")
+        goal_m = tuple(float(v) for v in goal)
+    elif isinstance(goal, dict):
+        if set(goal) != {"lat", "lon", "alt_rel"} or not all(_number(v) for v in goal.values()):
+            raise BadRequest(f"goal {goal!r} must be {{\"lat\", \"lon\", \"alt_rel\"}} with "
+                             "finite numbers (degrees, metres above home) and no other keys.")
+        if not (-90 <= goal["lat"] <= 90 and -180 <= goal["lon"] <= 180):
+            raise BadRequest(f"goal lat {goal['lat']!r}, lon {goal['lon']!r} are not a "
+                             "latitude in -90..90 and a longitude in -180..180 degrees.")
+        goal_geodetic = (float(goal["lat"]), float(goal["lon"]), float(goal["alt_rel"]))
+    else:
+        raise BadRequest(f"goal {goal!r} must be [x, y, z] or {{\"lat\", \"lon\", \"alt_rel\"}}.")
+    speed = body.get("speed", "auto")
+    if speed != "auto" and not (_number(speed) and speed > 0):
+        raise BadRequest(f"speed {speed!r} must be \"auto\" or a number of m/s above 0.")
+    end = body.get("end", "land")
+    if end not in END_ACTIONS:
+        raise BadRequest(f"end {end!r} must be one of {', '.join(END_ACTIONS)}.")
+    start_mission = body.get("start_mission", False)
+    if not isinstance(start_mission, bool):
+        raise BadRequest(f"start_mission {start_mission!r} must be true or false.")
+    return GoalRequest(goal_m, goal_geodetic, speed if speed == "auto" else float(speed),
+                       end, start_mission)
+
+
+class ServiceProtocol(Protocol):
+    """What the routes need from the service (daemon.Service)."""
+
+    async def submit_goal(self, goal: GoalRequest) -> dict: ...
+    def status(self) -> dict: ...
+    def missions(self) -> list[dict]: ...
+    def mission(self, mission_id: str) -> dict | None: ...
+    async def start_mission(self, mission_id: str) -> dict: ...
+    async def clear_mission(self) -> dict: ...
+
+
+def status_for(error: EcoFlightError) -> int:
+    """The HTTP status of a named error (see the module docstring)."""
+    if isinstance(error, BadRequest):
+        return 400
+    if isinstance(error, (InputError, NoPathError, InsufficientBattery)):
+        return 422
+    if isinstance(error, VerificationError):
+        return 502
+    if isinstance(error, LinkError):
+        return 503
+    return 500
+
+
+def error_response(status: int, sentence: str, headers: dict | None = None) -> web.Response:
+    return web.json_response({"error": sentence}, status=status, headers=headers)
+
+
+_HTTP_SENTENCES = {
+    404: "no such resource; see /v1/openapi.json for the routes.",
+    405: "this method is not allowed here; see /v1/openapi.json.",
+}
+
+
+@web.middleware
+async def _errors(request: web.Request, handler: Callable[[web.Request], Awaitable]):
+    """Every failure as {"error": sentence} with its status."""
+    try:
+        return await handler(request)
+    except EcoFlightError as error:
+        return error_response(status_for(error), str(error))
+    except web.HTTPRequestEntityTooLarge as error:
+        return error_response(413, f"the body is larger than the "
+                                   f"{request.app[_MAX_BODY]} bytes accepted.")
+    except web.HTTPException as error:
+        if error.status < 400:
+            raise
+        return error_response(error.status, _HTTP_SENTENCES.get(error.status, error.reason + "."))
+    except Exception:
+        _log.exception("internal error on %s %s", request.method, request.path)
+        return error_response(500, "internal error in the daemon; its log has the details.")
+
+
+def _auth(token: str) -> Callable:
+    expected = f"Bearer {token}".encode()
+
+    @web.middleware
+    async def check(request: web.Request, handler: Callable[[web.Request], Awaitable]):
+        given = request.headers.get("Authorization", "").encode()
+        # Constant time: the comparison does not say how much of the token was right.
+        if not hmac.compare_digest(given, expected):
+            return error_response(401, "a valid bearer token is required "
+                                       "(header 'Authorization: Bearer <token>').",
+                                  {"WWW-Authenticate": "Bearer"})
+        return await handler(request)
+
+    return check
+
+
+async def _json_body(request: web.Request, allow_empty: bool = False) -> object:
+    raw = await request.read()  # 413 past client_max_size
+    if allow_empty and not raw.strip():
+        return {}
+    try:
+        return json.loads(raw)
+    except (UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise BadRequest(f"the body is not valid JSON ({error}).") from None
+
+
+def make_app(service: ServiceProtocol, *, token: str | None = None,
+             max_body_bytes: int = MAX_BODY_BYTES) -> web.Application:
+    """The aiohttp application serving `service`.
+
+    Parameters
+    ----------
+    service : ServiceProtocol
+    token : str or None
+        If given, every request must carry ``Authorization: Bearer <token>``.
+    max_body_bytes : int
+        Larger bodies are refused with 413.
+
+    Returns
+    -------
+    aiohttp.web.Application
+    """
+    middlewares = [_errors] + ([_auth(token)] if token else [])
+    app = web.Application(middlewares=middlewares, client_max_size=max_body_bytes)
+    app[_MAX_BODY] = max_body_bytes
+
+    async def post_goal(request: web.Request) -> web.Response:
+        goal = parse_goal(await _json_body(request))
+        return web.json_response(await service.submit_goal(goal))
+
+    async def get_status(request: web.Request) -> web.Response:
+        return web.json_response(service.status())
+
+    async def get_missions(request: web.Request) -> web.Response:
+        return web.json_response({"missions": service.missions()})
+
+    async def get_mission(request: web.Request) -> web.Response:
+        mission = service.mission(request.match_info["id"])
+        if mission is None:
+            return error_response(404, f"no mission {request.match_info['id']!r}; "
+                                       "GET /v1/missions lists them.")
+        return web.json_response(mission)
+
+    async def post_start(request: web.Request) -> web.Response:
+        body = await _json_body(request, allow_empty=True)
+        if body != {}:
+            raise BadRequest("POST /v1/missions/{id}/start takes no body (or {}).")
+        mission_id = request.match_info["id"]
+        if service.mission(mission_id) is None:
+            return error_response(404, f"no mission {mission_id!r}; GET /v1/missions lists them.")
+        return web.json_response(await service.start_mission(mission_id))
+
+    async def delete_mission(request: web.Request) -> web.Response:
+        return web.json_response(await service.clear_mission())
+
+    async def get_openapi(request: web.Request) -> web.Response:
+        return web.json_response(OPENAPI)
+
+    app.add_routes([
+        web.post("/v1/goals", post_goal),
+        web.get("/v1/status", get_status, allow_head=False),
+        web.get("/v1/missions", get_missions, allow_head=False),
+        web.get("/v1/missions/{id}", get_mission, allow_head=False),
+        web.post("/v1/missions/{id}/start", post_start),
+        web.delete("/v1/mission", delete_mission),
+        web.get("/v1/openapi.json", get_openapi, allow_head=False),
+    ])
+    return app
+
+
+# ---------------------------------------------------------------------------- OpenAPI
+
+def _error(description: str) -> dict:
+    return {"description": description,
+            "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}}
+
+
+def _json(schema_name: str, description: str) -> dict:
+    return {"description": description, "content": {
+        "application/json": {"schema": {"$ref": f"#/components/schemas/{schema_name}"}}}}
+
+
+_COMMON_ERRORS = {"401": _error("No token, or a wrong one (when the daemon has a token)."),
+                  "500": _error("A bug in the daemon.")}
+_MISSION_ID = {"name": "id", "in": "path", "required": True,
+               "schema": {"type": "string", "pattern": "^m[0-9]{6}$"}}
+
+#: The OpenAPI 3 description served at /v1/openapi.json.
+OPENAPI: dict = {
+    "openapi": "3.0.3",
+    "info": {"title": "ecoflight-daemon", "version": "1",
+             "description": "Least-energy missions for the vehicle this companion computer "
+                            "flies: post a goal, the daemon plans, uploads and verifies."},
+    "components": {
+        "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}},
+        "schemas": {
+            "Error": {"type": "object", "required": ["error"],
+                      "properties": {"error": {"type": "string"}}},
+            "Goal": {
+                "type": "object", "required": ["goal"], "additionalProperties": False,
+                "properties": {
+                    "goal": {"oneOf": [
+                        {"type": "array", "items": {"type": "number"}, "minItems": 3,
+                         "maxItems": 3, "description": "x, y, z: local ENU metres of the map"},
+                        {"type": "object", "required": ["lat", "lon", "alt_rel"],
+                         "additionalProperties": False,
+                         "properties": {"lat": {"type": "number", "minimum": -90, "maximum": 90},
+                                        "lon": {"type": "number", "minimum": -180,
+                                                "maximum": 180},
+                                        "alt_rel": {"type": "number",
+                                                    "description": "metres above home"}}},
+                    ]},
+                    "speed": {"oneOf": [{"type": "string", "enum": ["auto"]},
+                                        {"type": "number", "exclusiveMinimum": 0}],
+                              "default": "auto", "description": "cruise ground speed, m/s"},
+                    "end": {"type": "string", "enum": list(END_ACTIONS), "default": "land"},
+                    "start_mission": {"type": "boolean", "default": False},
+                },
+            },
+            "GoalResult": {"type": "object", "required": ["mission_id", "goal_id", "summary"],
+                           "properties": {"mission_id": {"type": "string"},
+                                          "goal_id": {"type": "string"},
+                                          "started": {"type": "boolean"},
+                                          "summary": {"type": "object"}}},
+            "Status": {"type": "object",
+                       "required": ["link", "vehicle", "battery", "mission", "map"],
+                       "properties": {k: {"type": "object"} for k in
+                                      ("link", "vehicle", "battery", "mission", "map")}},
+            "MissionBrief": {"type": "object", "required": ["id", "status", "goal_id"],
+                             "properties": {"id": {"type": "string"},
+                                            "status": {"type": "string"},
+                                            "goal_id": {"type": "string"},
+                                            "summary": {"type": "object"}}},
+            "Mission": {"allOf": [{"$ref": "#/components/schemas/MissionBrief"},
+                                  {"type": "object", "properties": {
+                                      "plan": {"type": "object",
+                                               "description": "the QGroundControl .plan file"}}}]},
+        },
+    },
+    "security": [{"bearer": []}],
+    "paths": {
+        "/v1/goals": {"post": {
+            "summary": "Plan to a goal, upload and verify the mission (optionally start it).",
+            "requestBody": {"required": True, "content": {
+                "application/json": {"schema": {"$ref": "#/components/schemas/Goal"}}}},
+            "responses": {"200": _json("GoalResult", "Verified on the vehicle."),
+                          "400": _error("Malformed body."), "413": _error("Body too large."),
+                          "422": _error("Goal off the map, in a building, no path, battery."),
+                          "502": _error("The mission read back differs from the one sent."),
+                          "503": _error("Vehicle link down, or the autopilot refused."),
+                          **_COMMON_ERRORS}}},
+        "/v1/status": {"get": {
+            "summary": "Link, vehicle, battery, map, current mission and its progress.",
+            "responses": {"200": _json("Status", "The daemon's view now."), **_COMMON_ERRORS}}},
+        "/v1/missions": {"get": {
+            "summary": "Every mission the daemon planned, oldest first.",
+            "responses": {"200": {"description": "The missions.", "content": {
+                "application/json": {"schema": {"type": "object", "properties": {
+                    "missions": {"type": "array", "items": {
+                        "$ref": "#/components/schemas/MissionBrief"}}}}}}},
+                **_COMMON_ERRORS}}},
+        "/v1/missions/{id}": {"get": {
+            "summary": "One mission: summary and its .plan file.",
+            "parameters": [_MISSION_ID],
+            "responses": {"200": _json("Mission", "The mission."),
+                          "404": _error("No such mission."), **_COMMON_ERRORS}}},
+        "/v1/missions/{id}/start": {"post": {
+            "summary": "Arm and start the mission (it must be the one on the vehicle).",
+            "parameters": [_MISSION_ID],
+            "responses": {"200": _json("MissionBrief", "Started."),
+                          "404": _error("No such mission."),
+                          "422": _error("Not the mission the vehicle holds."),
+                          "503": _error("Vehicle link down or refused."), **_COMMON_ERRORS}}},
+        "/v1/mission": {"delete": {
+            "summary": "Clear the mission on the vehicle.",
+            "responses": {"200": {"description": "Cleared.", "content": {
+                "application/json": {"schema": {"type": "object"}}}},
+                "503": _error("Vehicle link down or refused."), **_COMMON_ERRORS}}},
+        "/v1/openapi.json": {"get": {
+            "summary": "This description.",
+            "responses": {"200": {"description": "OpenAPI 3 document.", "content": {
+                "application/json": {"schema": {"type": "object"}}}}, **_COMMON_ERRORS}}},
+    },
+}
+
+__all__ = ["make_app", "parse_goal", "GoalRequest", "BadRequest", "ServiceProtocol",
+           "status_for", "OPENAPI", "MAX_BODY_BYTES"]

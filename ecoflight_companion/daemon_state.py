@@ -1,0 +1,214 @@
+"""The daemon's state directory: every accepted goal and every mission, written atomically.
+
+Layout under the state dir::
+
+    goals/g000001.json        one accepted goal: the request, its status, its mission
+    missions/m000001.json     one mission: its items, waypoints, summary, status
+    missions/m000001.plan     the files the pipeline writes (.plan, .waypoints, backup)
+
+A record is written (temporary file, fsync, `os.replace`, fsync of the
+directory) before the daemon acts on it, so after a crash every file is
+either the old or the new record, never half of one. Ids are sequential and
+never reused across restarts.
+
+This module is an edge: it does file I/O and holds no physics.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, fields
+from datetime import datetime, timezone
+from pathlib import Path
+
+from ecoflight_companion.errors import InputError
+from ecoflight_companion.mission import MISSION_ITEM_FIELDS, MissionItem
+
+GOAL_STATES = ("accepted", "planning", "verified", "rejected", "failed", "interrupted")
+MISSION_STATES = ("planned", "verified", "started", "completed", "failed", "cleared",
+                  "superseded", "interrupted")
+_ID = re.compile(r"^[gm]\d{6}$")
+
+
+def utc_now() -> str:
+    """The time now, ISO 8601 UTC to the millisecond."""
+    return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
+
+
+def valid_id(text: str) -> bool:
+    """True for a goal or mission id this module makes (g000001, m000001)."""
+    return bool(_ID.match(text))
+
+
+@dataclass
+class GoalRecord:
+    """One accepted goal. `request` is the validated body (see daemon_api.GoalRequest)."""
+
+    id: str
+    request: dict
+    status: str = "accepted"
+    received_utc: str = field(default_factory=utc_now)
+    updated_utc: str = field(default_factory=utc_now)
+    mission_id: str | None = None
+    error: str | None = None
+
+
+@dataclass
+class MissionRecord:
+    """One mission the daemon planned; `items` as on the wire, waypoints in ENU metres."""
+
+    id: str
+    goal_id: str
+    flavour: str
+    home: list[float]
+    goal_m: list[float]
+    start_m: list[float]
+    waypoints_m: list[list[float]]
+    items: list[dict]
+    summary: dict
+    plan: dict
+    status: str = "planned"
+    created_utc: str = field(default_factory=utc_now)
+    updated_utc: str = field(default_factory=utc_now)
+    error: str | None = None
+    progress: list[int] | None = None  # [current item, total] last seen
+
+    def mission_items(self) -> list[MissionItem]:
+        """The items as MissionItem (NaN params were stored as null)."""
+        return [MissionItem(**{k: (math.nan if d[k] is None else d[k])
+                               for k in MISSION_ITEM_FIELDS}) for d in self.items]
+
+
+def items_to_json(items: Sequence[MissionItem]) -> list[dict]:
+    """MissionItems as JSON-ready dicts (NaN -> null: the state files stay strict JSON)."""
+    return [{k: (None if isinstance(v, float) and math.isnan(v) else v)
+             for k, v in asdict(item).items()} for item in items]
+
+
+def write_json_atomic(path: Path, value: object) -> None:
+    """Write `value` as JSON to `path` so that a crash leaves the old or the new file whole.
+
+    Raises
+    ------
+    InputError
+        If the file cannot be written (names the file and the reason).
+    """
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8") as file:
+            json.dump(value, file, indent=1, sort_keys=True, allow_nan=False)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(tmp, path)
+        # The rename is durable only once the directory entry is on disk too.
+        directory = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(directory)
+        finally:
+            os.close(directory)
+    except OSError as error:
+        raise InputError(f"cannot write state file {path}: {error.strerror}.") from None
+
+
+class StateDir:
+    """The goals and missions of one daemon, on disk.
+
+    Parameters
+    ----------
+    root : path
+        Created if missing. It must be writable: the daemon refuses to start otherwise.
+
+    Raises
+    ------
+    InputError
+        If the directory cannot be created or written, or a record in it is
+        not one this module wrote (names the file).
+
+    Example
+    -------
+    >>> state = StateDir("/var/lib/ecoflight")
+    >>> goal = state.new_goal({"goal": [10.0, 20.0, 30.0]})
+    >>> state.load_goals()[goal.id].status
+    'accepted'
+    """
+
+    def __init__(self, root: str | os.PathLike) -> None:
+        self.root = Path(root)
+        self.goals_dir = self.root / "goals"
+        self.missions_dir = self.root / "missions"
+        try:
+            self.goals_dir.mkdir(parents=True, exist_ok=True)
+            self.missions_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise InputError(f"cannot create state dir {self.root}: {error.strerror}.") from None
+        if not os.access(self.root, os.W_OK):
+            raise InputError(f"state dir {self.root} is not writable.")
+        self._counters = {"g": self._highest(self.goals_dir), "m": self._highest(self.missions_dir)}
+
+    @staticmethod
+    def _highest(directory: Path) -> int:
+        numbers = [int(p.stem[1:]) for p in directory.glob("*.json") if valid_id(p.stem)]
+        return max(numbers, default=0)
+
+    def _next_id(self, prefix: str) -> str:
+        self._counters[prefix] += 1
+        return f"{prefix}{self._counters[prefix]:06d}"
+
+    def new_goal(self, request: dict) -> GoalRecord:
+        """Write and return a new accepted goal."""
+        goal = GoalRecord(id=self._next_id("g"), request=request)
+        self.save_goal(goal)
+        return goal
+
+    def new_mission_id(self) -> str:
+        """A mission id not used before (the record is written by `save_mission`)."""
+        return self._next_id("m")
+
+    def mission_out(self, mission_id: str) -> Path:
+        """Where the pipeline writes a mission's .plan (and, beside it, .waypoints and backup)."""
+        return self.missions_dir / f"{mission_id}.plan"
+
+    def save_goal(self, goal: GoalRecord) -> None:
+        goal.updated_utc = utc_now()
+        write_json_atomic(self.goals_dir / f"{goal.id}.json", asdict(goal))
+
+    def save_mission(self, mission: MissionRecord) -> None:
+        mission.updated_utc = utc_now()
+        write_json_atomic(self.missions_dir / f"{mission.id}.json", asdict(mission))
+
+    def load_goals(self) -> dict[str, GoalRecord]:
+        """Every goal on disk, by id, oldest first."""
+        return self._load(self.goals_dir, GoalRecord)
+
+    def load_missions(self) -> dict[str, MissionRecord]:
+        """Every mission on disk, by id, oldest first."""
+        return self._load(self.missions_dir, MissionRecord)
+
+    @staticmethod
+    def _load(directory: Path, record_type: type) -> dict:
+        names = {f.name for f in fields(record_type)}
+        states = GOAL_STATES if record_type is GoalRecord else MISSION_STATES
+        records = {}
+        for path in sorted(directory.glob("*.json")):
+            if not valid_id(path.stem):
+                continue
+            try:
+                data = json.loads(path.read_text(encoding="utf-8"))
+                if not isinstance(data, dict) or set(data) - names:
+                    raise ValueError
+                records[path.stem] = record = record_type(**data)
+                if record.status not in states or record.id != path.stem:
+                    raise ValueError
+            except (OSError, ValueError, TypeError):
+                raise InputError(
+                    f"state file {path} is not a {record_type.__name__} this daemon wrote; "
+                    f"move it aside or give another --state-dir.") from None
+        return records
+
+
+__all__ = ["StateDir", "GoalRecord", "MissionRecord", "GOAL_STATES", "MISSION_STATES",
+           "items_to_json", "write_json_atomic", "utc_now", "valid_id"]
