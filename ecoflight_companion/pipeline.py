@@ -51,6 +51,7 @@ from ecoflight_companion import maps
 from ecoflight_companion.energy import (
     BatteryReport,
     DroneProfile,
+    EnergyModel,
     battery_check,
     default_profile,
     energy_model,
@@ -318,16 +319,32 @@ def prepare(obstacle_map: maps.ObstacleMap, profile: DroneProfile,
         start_m, on_ground = request.start_m, state.relative_alt_m < ON_GROUND_BELOW_M
     planned = plan(obstacle_map, start_m, request.goal_m, model, speed=request.speed,
                    wind=request.wind)
-    flown_m = flown_path_m(obstacle_map, planned.waypoints_m, state.home,
-                           on_ground=on_ground, end=request.end)
-    energy_j = model.path_energy_j(flown_m, planned.cruise_speed_mps, request.wind)
-    duration_s = model.path_duration_s(flown_m, planned.cruise_speed_mps, request.wind)
-    mission = build_mission(
-        planned.waypoints_m, obstacle_map, state.home, planned.cruise_speed_mps,
-        on_ground=on_ground, end=request.end, flavour=state.flavour,
-        energy_j=energy_j, duration_s=duration_s,
+    mission = mission_for_plan(obstacle_map, model, planned, state.home, on_ground=on_ground,
+                               end=request.end, flavour=state.flavour, wind=request.wind)
+    return Prepared(start_m, on_ground, planned, mission, mission.summary.energy_j,
+                    mission.summary.duration_s)
+
+
+def mission_for_plan(obstacle_map: maps.ObstacleMap, model: EnergyModel, planned: PlanResult,
+                     home: tuple[float, float, float], *, on_ground: bool, end: str,
+                     flavour: str, wind: tuple[float, float] = (0.0, 0.0)) -> Mission:
+    """The mission that flies `planned` from `home`, its summary costed as flown.
+
+    The summary's energy and duration are those of `flown_path_m` (take-off,
+    path, landing or return) at the plan's cruise speed, not of the path alone.
+
+    Raises
+    ------
+    MissionError
+        The path cannot become a mission (e.g. home on a rooftop).
+    """
+    flown_m = flown_path_m(obstacle_map, planned.waypoints_m, home, on_ground=on_ground, end=end)
+    return build_mission(
+        planned.waypoints_m, obstacle_map, home, planned.cruise_speed_mps,
+        on_ground=on_ground, end=end, flavour=flavour,
+        energy_j=model.path_energy_j(flown_m, planned.cruise_speed_mps, wind),
+        duration_s=model.path_duration_s(flown_m, planned.cruise_speed_mps, wind),
     )
-    return Prepared(start_m, on_ground, planned, mission, energy_j, duration_s)
 
 
 async def deliver(vehicle: mavlink.Link, prepared: Prepared, state: mavlink.VehicleState,

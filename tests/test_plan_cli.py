@@ -116,3 +116,54 @@ def test_the_console_program_exits_3_when_no_path(tmp_path):
     assert done.returncode == 3
     assert done.stderr.startswith("error: No path") and "Traceback" not in done.stderr
     assert "ceiling" in done.stderr
+
+
+@pytest.fixture(scope="module")
+def georeferenced_file(tmp_path_factory):
+    """The same kind of city with an origin, so that a mission can be written."""
+    heights = np.zeros((40, 60), np.float32)
+    heights[10:30, 20:26] = 25.0
+    path = tmp_path_factory.mktemp("maps") / "geo.npz"
+    np.savez(path, heights=heights, resolution=np.float64(1.0),
+             origin=np.array([47.397742, 8.545594, 488.0]))
+    return path
+
+
+def test_out_writes_missions_that_the_real_readers_open_and_never_overwrites(
+        capsys, georeferenced_file, tmp_path):
+    from pymavlink import mavutil, mavwp
+
+    from ecoflight_companion.missionfiles import read_plan
+
+    common = ("--map", georeferenced_file, "--start", "2.5,20.5,4.5", "--goal", "57.5,20.5,4.5")
+    code, out, _ = run_main(capsys, *common, "--out", tmp_path)
+    assert code == 0
+    written = sorted(tmp_path.glob("geo_goal_*.plan"))
+    assert len(written) == 1 and f"mission written to {written[0]}" in out
+    mission = read_plan(written[0])
+    commands = [item.command for item in mission.items]
+    mav = mavutil.mavlink
+    assert commands[:2] == [mav.MAV_CMD_NAV_TAKEOFF, mav.MAV_CMD_DO_CHANGE_SPEED]
+    assert commands[-1] == mav.MAV_CMD_NAV_LAND
+    assert mission.summary.waypoint_count >= 2
+
+    waypoints = tmp_path / "ardu.waypoints"
+    code, _, _ = run_main(capsys, *common, "--out", waypoints, "--flavour", "ardupilot",
+                          "--end", "rtl")
+    assert code == 0
+    loader = mavwp.MAVWPLoader()
+    loader.load(str(waypoints))
+    assert loader.wp(loader.count() - 1).command == mav.MAV_CMD_NAV_RETURN_TO_LAUNCH
+    before = waypoints.read_bytes()
+    code, _, err = run_main(capsys, *common, "--out", waypoints)
+    assert code == 2 and "exists already" in err and waypoints.read_bytes() == before
+
+
+def test_out_refuses_a_map_without_origin_and_the_direct_bound(capsys, city_file, tmp_path):
+    common = ("--map", city_file, "--start", "2.5,20.5,4.5", "--goal", "57.5,20.5,4.5",
+              "--out", tmp_path / "m.plan")
+    code, _, err = run_main(capsys, *common)
+    assert code == 2 and "origin" in err and "Traceback" not in err
+    code, _, err = run_main(capsys, *common, "--algorithm", "direct")
+    assert code == 2 and "never a mission" in err
+    assert not (tmp_path / "m.plan").exists()

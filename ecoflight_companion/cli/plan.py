@@ -3,6 +3,8 @@
     ecoflight-plan --map city.npz --start 5,5,10 --goal 180,150,20 [--algorithm NAME | --compare]
                    [--model rotorcraft|paper] [--profile FILE] [--wind E,N] [--speed auto|M]
                    [--clearance M] [--margin M] [--plot out.png] [--json]
+                   [--out missions/NAME.plan|NAME.waypoints|DIR [--flavour px4|ardupilot]
+                    [--end land|loiter|rtl]]
 
 No vehicle, no origin needed: a map with just `heights` and `resolution` plans.
 """
@@ -13,10 +15,14 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from datetime import datetime, timezone
+from pathlib import Path
 
 from ecoflight_companion import energy, maps
 from ecoflight_companion.cli.common import ArgumentParser, parse_floats, parse_triple, run
 from ecoflight_companion.errors import InputError
+from ecoflight_companion.mission import ENDINGS, FLAVOURS
+from ecoflight_companion.missionfiles import default_mission_path, write_mission_file
 from ecoflight_companion.planning import ALGORITHMS, PlanResult, plan
 
 EXIT_CODES = """exit status:
@@ -55,7 +61,36 @@ def build_parser() -> ArgumentParser:
     add("--plot", metavar="PNG", help="draw the city (top view, side profile) with the paths")
     add("--json", action="store_true",
         help="print a JSON object (a list with --compare) instead of text")
+    add("--out", metavar="PATH",
+        help="also write the (first) plan's mission: NAME.plan (QGroundControl), "
+        "NAME.waypoints (WPL 110), or a directory for a fresh name from map, goal and time; "
+        "an existing file is never overwritten (needs a map with an origin)")
+    add("--flavour", default="px4", choices=FLAVOURS,
+        help="autopilot the --out mission is for (default px4)")
+    add("--end", default="land", choices=ENDINGS,
+        help="how the --out mission ends (default land)")
     return parser
+
+
+def write_mission(city: maps.ObstacleMap, map_path: str, model: energy.EnergyModel,
+                  result: PlanResult, args: argparse.Namespace,
+                  wind: tuple[float, float]) -> Path:
+    """Write `result` as a mission taking off from the ground under its start."""
+    # The pipeline pulls in MAVSDK: only when a mission is asked for.
+    from ecoflight_companion.pipeline import mission_for_plan
+
+    if result.is_bound:
+        raise InputError("--out: the direct path ignores obstacles and is never a mission; "
+                         "choose another --algorithm.")
+    x, y, _ = result.waypoints_m[0]
+    home = tuple(float(v) for v in maps.enu_to_geodetic(city, x, y, maps.ground_at(city, x, y)))
+    mission = mission_for_plan(city, model, result, home, on_ground=True, end=args.end,
+                               flavour=args.flavour, wind=wind)
+    out = Path(args.out)
+    if out.suffix not in (".plan", ".waypoints"):
+        out = default_mission_path(out, map_path, result.waypoints_m[-1],
+                                   datetime.now(timezone.utc))
+    return write_mission_file(mission, out)
 
 
 def _speed(text: str) -> str | float:
@@ -133,7 +168,8 @@ def _main(argv: Sequence[str] | None) -> int:
              clearance_m=args.clearance, margin_m=args.margin, wind=wind)
         for name in algorithms
     ]
-    # (mission files from --out will be written here, from results[0])
+    mission_path = write_mission(city, args.map, model, results[0], args, wind) if args.out \
+        else None
     if args.plot:
         from ecoflight_companion.cli.plan_plot import plot_paths  # matplotlib only when asked
 
@@ -147,6 +183,8 @@ def _main(argv: Sequence[str] | None) -> int:
         print(format_result(results[0], profile))
     if args.plot and not args.json:
         print(f"plot written to {args.plot}")
+    if mission_path and not args.json:
+        print(f"mission written to {mission_path}")
     return 0
 
 
