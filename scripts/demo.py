@@ -13,7 +13,6 @@ Exit status: that of ecoflight-upload (0 when the mission is verified).
 """
 
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -27,6 +26,7 @@ import numpy as np  # noqa: E402
 
 from ecoflight_companion import maps  # noqa: E402
 from ecoflight_companion.missionfiles import read_plan  # noqa: E402
+from sitl_mock import free_udp_port  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CITY = ROOT / "missions" / "city.npz"
@@ -41,12 +41,6 @@ def open_cell_near(city: maps.ObstacleMap, x_m: float, y_m: float) -> tuple[floa
     centres_x, centres_y = (ix + 0.5) * city.resolution, (iy + 0.5) * city.resolution
     k = int(np.argmin((centres_x - x_m) ** 2 + (centres_y - y_m) ** 2))
     return float(centres_x[k]), float(centres_y[k])
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 def program(name: str, module: str) -> list[str]:

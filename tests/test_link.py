@@ -2,7 +2,6 @@
 
 import asyncio
 import dataclasses
-import socket
 import time
 
 import pytest
@@ -10,6 +9,7 @@ import pytest
 from ecoflight_companion import link
 from ecoflight_companion.errors import LinkError
 from ecoflight_companion.mission import MissionItem
+from sitl_mock import free_udp_port
 
 NAN = float("nan")
 
@@ -74,14 +74,8 @@ def test_items_convert_to_mavsdk_and_back_unchanged():
 # -- no autopilot ------------------------------------------------------------
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
-
-
 def test_no_autopilot_is_a_link_error_naming_the_url_within_the_timeout():
-    url = f"udpin://127.0.0.1:{_free_udp_port()}"
+    url = f"udpin://127.0.0.1:{free_udp_port()}"
     started = time.monotonic()
     with pytest.raises(LinkError, match=f"no autopilot answered at {url} within 1 s"):
         asyncio.run(link.connect(url, timeout_s=1.0))
