@@ -208,7 +208,8 @@ class MockAutopilot:
         with self._lock:
             return self._link.faults.updated(
                 reject_upload=self.missions.reject_next_upload,
-                stall_after_items=self.missions.stall_after_items)
+                stall_after_items=self.missions.stall_after_items,
+                alter_upload_z_m=self.missions.alter_next_upload_z_m)
 
     @property
     def stats(self) -> LinkStats:
@@ -222,6 +223,7 @@ class MockAutopilot:
             self._link.faults = faults
             self.missions.reject_next_upload = faults.reject_upload
             self.missions.stall_after_items = faults.stall_after_items
+            self.missions.alter_next_upload_z_m = faults.alter_upload_z_m
             if faults.stall_after_items is None:
                 self.missions.stalled = False
             self.telemetry.has_position = not faults.no_position

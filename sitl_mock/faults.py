@@ -8,6 +8,7 @@ repeats a run.
 """
 
 import heapq
+import math
 import random
 import socket
 import time
@@ -29,6 +30,9 @@ class Faults:
         MISSION_COUNT (one upload only; then cleared), or None.
     stall_after_items: stop answering an upload after this many items have been
         received (the link "dies"); `set_faults(stall_after_items=None)` brings it back.
+    alter_upload_z_m: the vehicle stores the next completed upload with every item's z
+        raised by this many metres (one upload only; then cleared), or None: what it
+        echoes then differs from what was sent.
     refuse_arm: answer every arm command MAV_RESULT_DENIED.
     no_position: the vehicle has no GPS fix (no home, no AUTO).
     """
@@ -38,6 +42,7 @@ class Faults:
     duplicate: float = 0.0
     reject_upload: int | None = None
     stall_after_items: int | None = None
+    alter_upload_z_m: float | None = None
     refuse_arm: bool = False
     no_position: bool = False
 
@@ -51,6 +56,10 @@ class Faults:
         if self.stall_after_items is not None and self.stall_after_items < 0:
             raise InputError(
                 f"fault stall_after_items must be >= 0 items, got {self.stall_after_items}."
+            )
+        if self.alter_upload_z_m is not None and not math.isfinite(self.alter_upload_z_m):
+            raise InputError(
+                f"fault alter_upload_z_m must be finite metres, got {self.alter_upload_z_m}."
             )
 
     def updated(self, **changes: object) -> "Faults":

@@ -114,6 +114,7 @@ class MissionServer:
         self._last_completed: _Upload | None = None
         self.reject_next_upload: int | None = None
         self.stall_after_items: int | None = None
+        self.alter_next_upload_z_m: float | None = None
         self.stalled = False
         self.rerequests = 0
         self.uploads_completed = 0
@@ -225,6 +226,8 @@ class MissionServer:
             if self.flavour.atomic_upload:  # PX4: an error ends the transfer, the plan is unchanged
                 self.upload = None
             return
+        if self.alter_next_upload_z_m is not None:  # the fault: store a z other than the one sent
+            item = replace(item, z=item.z + self.alter_next_upload_z_m)
         upload.received.append(item)
         upload.retries = 0
         if not self.flavour.atomic_upload:
@@ -240,6 +243,7 @@ class MissionServer:
         self.upload = None
         self._last_completed = upload
         self.uploads_completed += 1
+        self.alter_next_upload_z_m = None
         if upload.mission_type == mavlink.MAV_MISSION_TYPE_MISSION:
             self.current_seq = 0
         self._ack(partner, mavlink.MAV_MISSION_ACCEPTED, upload.mission_type)

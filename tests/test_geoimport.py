@@ -357,3 +357,63 @@ def test_real_openstreetmap_extract_converts(tmp_path):
     out = tmp_path / "urfu.npz"
     assert map_main(["from-geojson", str(path), "-o", str(out)]) == 0
     assert np.array_equal(maps.load(out).heights, m.heights)
+
+
+def open_cell_nearest(m: maps.ObstacleMap, corner: tuple[int, int], keep_off_m: float) -> tuple[int, int]:
+    """The cell (ix, iy) nearest to a corner cell with nothing standing within keep_off_m of
+    it, and at least two cells in from the map's edges."""
+    clear = maps.dilated_tops(m, keep_off_m) <= m.ground
+    clear[:2, :] = clear[-2:, :] = clear[:, :2] = clear[:, -2:] = False
+    iy, ix = np.nonzero(clear)
+    best = np.argmin(np.hypot(ix - corner[0], iy - corner[1]))
+    return int(ix[best]), int(iy[best])
+
+
+def test_real_openstreetmap_extract_plans_and_uploads_to_the_mock_end_to_end(
+        tmp_path, capsys, mock_factory):
+    """The real extract, through `ecoflight-map from-geojson` and the real pipeline, to the
+    mock over MAVSDK: from open ground at the south-west corner across the campus."""
+    from ecoflight_companion import link, pipeline
+    from ecoflight_companion.missionfiles import read_plan
+
+    out = tmp_path / "urfu.npz"
+    assert map_main(["from-geojson", str(DATA / "urfu_buildings.geojson"), "--resolution", "2",
+                     "--ceiling-agl", "60", "-o", str(out)]) == 0
+    assert "used 41 buildings" in capsys.readouterr().out
+    m = maps.load(out)
+    occ = maps.occupancy(m)
+    assert m.resolution == 2.0 and m.ceiling_agl == 60.0 and m.origin is not None
+
+    # Home on open ground by the south-west corner; the goal by the north-east one, in the
+    # middle of the free layers of its column.
+    hx_cell, hy_cell = open_cell_nearest(m, (0, 0), 10.0)
+    gx_cell, gy_cell = open_cell_nearest(m, (m.nx - 1, m.ny - 1), 10.0)
+    gz_cell = (int(occ.min_free_iz[gy_cell, gx_cell]) + int(occ.max_free_iz[gy_cell, gx_cell])) // 2
+    assert occ.is_free(gx_cell, gy_cell, gz_cell)
+    home_x, home_y, _ = maps.cell_to_enu(m, hx_cell, hy_cell, 0)
+    goal_m = maps.cell_to_enu(m, gx_cell, gy_cell, gz_cell)
+    # The straight line between them crosses buildings: the goal is across the campus.
+    t = np.linspace(0.0, 1.0, 2000)
+    line_ix, line_iy, _ = maps.enu_to_cell(m, home_x + t * (goal_m[0] - home_x),
+                                          home_y + t * (goal_m[1] - home_y), 0.0)
+    assert np.count_nonzero(m.heights[line_iy, line_ix] > m.ground[line_iy, line_ix]) > 20
+    home = maps.enu_to_geodetic(m, home_x, home_y, maps.ground_at(m, home_x, home_y))
+
+    mock = mock_factory("px4", home=home)
+    result = pipeline.run(pipeline.UploadRequest(map_path=out, goal_m=goal_m, url=mock.mavsdk_url,
+                                                 out=tmp_path))
+    assert result.verified and result.uploaded and result.flavour == "px4"
+    assert abs(result.start_m[0] - home_x) <= 1.0 and abs(result.start_m[1] - home_y) <= 1.0
+    assert result.plan.length_m >= np.hypot(goal_m[0] - home_x, goal_m[1] - home_y)
+
+    planned = read_plan(result.plan_path)
+    stored = mock.mission_items()
+    assert len(planned.items) == len(stored) == len(result.mission.items) > 3
+    assert link.compare_missions(planned.items, stored, "px4") == []
+    assert [(i.command, i.frame, i.x, i.y) for i in planned.items] == \
+        [(i.command, i.frame, i.x, i.y) for i in stored]
+    # The last waypoint is the goal, at its height above home (relative altitude).
+    last = [i for i in stored if i.command == 16][-1]
+    lat, lon, _ = maps.enu_to_geodetic(m, *goal_m)
+    assert abs(last.x / 1e7 - lat) < 1e-6 and abs(last.y / 1e7 - lon) < 1e-6
+    assert last.z == pytest.approx(goal_m[2] - maps.ground_at(m, home_x, home_y), abs=0.01)

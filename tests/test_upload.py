@@ -2,6 +2,7 @@
 
 import asyncio
 import json
+import re
 import time
 
 import numpy as np
@@ -177,6 +178,33 @@ def test_battery_too_low_exits_4_with_both_figures_and_uploads_nothing(
     assert (tmp_path / "low.plan").exists() and mock.mission_items() == []
 
 
+@pytest.fixture(scope="module")
+def walled(tmp_path_factory):
+    """A 60 x 60 m map at 2 m with a courtyard walled in up to the ceiling (x, y 34..54 m)."""
+    heights = np.zeros((30, 30), np.float32)
+    heights[16:28, 16:28] = 40.0  # walls 2 m thick around the courtyard, as high as the ceiling
+    heights[17:27, 17:27] = 0.0
+    path = tmp_path_factory.mktemp("walled") / "walled.npz"
+    maps.save(maps.ObstacleMap(heights, 2.0, ceiling_agl=40.0, origin=ORIGIN), path)
+    return path
+
+
+def test_a_goal_walled_in_exits_3_with_one_sentence_and_uploads_nothing(
+        capsys, walled, mock_factory, tmp_path):
+    mock = mock_factory("px4", home=home_at(walled, *HOME_M))
+    before = previous_mission("px4")
+    hold(mock, before)
+    out = tmp_path / "out"
+    code, summary, err = upload(capsys, walled, mock, "--goal", "44,44,10", "--out", str(out))
+    assert code == 3 and summary is None
+    errors = [line for line in err.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and "Traceback" not in err
+    assert errors[0].startswith("error: No path from start to goal: the goal at (45, 45, 11) m "
+                                "is enclosed by obstacles") and errors[0].endswith(".")
+    assert link.compare_missions(before, held(mock), "px4") == []  # nothing was sent
+    assert not out.exists()  # and nothing planned, so no mission files
+
+
 # -- failures on the link: the previous mission survives --------------------------
 
 
@@ -248,3 +276,30 @@ def test_start_mission_flies_every_item_for_the_planned_energy(
     used_j = mock.snapshot().energy_used_j
     assert abs(used_j - summary["energy_j"]) <= 0.15 * summary["energy_j"]
     assert abs(summary["flight"]["energy_j"] - used_j) <= 0.05 * used_j
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_a_mission_read_back_altered_exits_6_keeps_the_files_and_puts_the_previous_one_back(
+        capsys, city, mock_factory, tmp_path, flavour):
+    mock = mock_factory(flavour, home=home_at(city, *HOME_M))
+    before = previous_mission(flavour)
+    hold(mock, before)
+    mock.set_faults(alter_upload_z_m=1.5)  # the vehicle stores every z of the next upload 1.5 m up
+    code, summary, err = upload(capsys, city, mock, "--goal", GOAL,
+                                "--out", str(tmp_path / "v.plan"))
+    assert code == 6 and summary is None
+    errors = [line for line in err.splitlines() if line.startswith("error: ")]
+    assert len(errors) == 1 and "Traceback" not in err and errors[0].endswith(".")
+    message = errors[0]
+    assert message.startswith(f"error: the mission read back from {url(mock)} differs from the "
+                              "one sent (item ")
+    altered = re.findall(r"item \d+ z: ([-\d.]+) != ([-\d.]+)", message)
+    assert altered and all(float(b) - float(a) == pytest.approx(1.5) for a, b in altered)
+    # The docstring's promise: the backup is put back, and the message says so and names files.
+    assert "the previous mission was put back and verified" in message
+    assert str(tmp_path / "v.plan") in message and str(tmp_path / "v.backup.plan") in message
+    sent = read_plan(tmp_path / "v.plan").items
+    assert len(sent) > 3 and (tmp_path / "v.waypoints").exists()
+    assert link.compare_missions(before, read_plan(tmp_path / "v.backup.plan").items, flavour) == []
+    assert link.compare_missions(before, held(mock), flavour) == []
+    assert mock.faults.alter_upload_z_m is None  # one upload only: the restore was stored as sent
