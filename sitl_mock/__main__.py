@@ -61,6 +61,9 @@ def build_parser() -> ArgumentParser:
                         "(e.g. 4 NO_SPACE, 14 DENIED)")
     faults.add_argument("--stall-after", type=int, metavar="K",
                         help="go silent after receiving K items of an upload")
+    faults.add_argument("--alter-upload-z", type=float, metavar="M",
+                        help="store the next completed upload with every z raised by M metres "
+                        "(a read-back mismatch)")
     faults.add_argument("--refuse-arm", action="store_true", help="deny every arm command")
     faults.add_argument("--no-position", action="store_true",
                         help="no GPS fix: no home, no arming, no AUTO")
@@ -76,7 +79,8 @@ def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
     faults = Faults(loss=args.loss, latency_s=args.latency, duplicate=args.duplicate,
                     reject_upload=args.reject_upload, stall_after_items=args.stall_after,
-                    refuse_arm=args.refuse_arm, no_position=args.no_position)
+                    alter_upload_z_m=args.alter_upload_z, refuse_arm=args.refuse_arm,
+                    no_position=args.no_position)
     mock = MockAutopilot(
         parse_endpoint(args.out), flavour=args.flavour, home=parse_triple(args.home, "--home"),
         sysid=args.sysid, compid=args.compid, speedup=args.speedup, seed=args.seed,

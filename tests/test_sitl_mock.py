@@ -451,7 +451,7 @@ def test_help_documents_every_option():
     assert done.returncode == 0
     for option in ("--out", "--flavour", "--home", "--loss", "--seed", "--speedup", "--sysid",
                    "--compid", "--track", "--latency", "--duplicate", "--reject-upload",
-                   "--stall-after", "--refuse-arm", "--no-position"):
+                   "--stall-after", "--alter-upload-z", "--refuse-arm", "--no-position"):
         assert option in done.stdout
 
 
@@ -461,6 +461,7 @@ def test_help_documents_every_option():
     (["--home", "47.0,8.0"], "--home"),
     (["--flavour", "inav"], "flavour"),
     (["--speedup", "0"], "speedup"),
+    (["--alter-upload-z", "nan"], "alter_upload_z_m"),
 ])
 def test_bad_options_exit_2_with_one_sentence(args, word):
     done = subprocess.run([sys.executable, "-m", "sitl_mock", *args], capture_output=True,
