@@ -44,7 +44,7 @@ from aiohttp import web
 
 from ecoflight_companion import link as mavlink
 from ecoflight_companion import maps, pipeline
-from ecoflight_companion.cli.common import ArgumentParser, run
+from ecoflight_companion.cli.common import ArgumentParser, parse_floats, run
 from ecoflight_companion.daemon_api import GoalRequest, make_app
 from ecoflight_companion.daemon_state import (
     GoalRecord,
@@ -88,6 +88,8 @@ class Config:
     reserve_pct: float = 20.0
     on_low_battery: str = "rtl"
     timeout_s: float = 10.0
+    #: (east, north) m/s the air moves: every plan and the remaining-energy check see it.
+    wind_mps: tuple[float, float] = (0.0, 0.0)
 
 
 def load_flyable_map(path: str | os.PathLike) -> maps.ObstacleMap:
@@ -364,6 +366,7 @@ class Service:
         upload = pipeline.UploadRequest(
             map_path=self.config.map_path, goal_m=goal_m, url=self.config.url,
             speed=request.speed, end=request.end, reserve_pct=self.config.reserve_pct,
+            wind=self.config.wind_mps,
             out=self.state.mission_out(mission_id), timeout_s=self.config.timeout_s)
         self.planning["step"] = "planning"
         started_s = time.perf_counter()
@@ -486,7 +489,7 @@ class Service:
         if len(path_m) < 2:
             return None
         speed = record.summary.get("cruise_speed_mps") or self.profile.max_speed_mps
-        energy_j = self.model.path_energy_j(path_m, speed)
+        energy_j = self.model.path_energy_j(path_m, speed, self.config.wind_mps)
         try:
             battery_check(energy_j, self.profile, charge_fraction=min(max(charge, 0.0), 1.0),
                           reserve_pct=self.config.reserve_pct)
@@ -647,6 +650,8 @@ def build_parser() -> ArgumentParser:
     add("--on-low-battery", choices=LOW_BATTERY_ACTIONS, default="rtl",
         help="when the rest of a flight no longer fits the battery and no replan does: "
              "rtl (command return to launch, default) or warn (status and log only)")
+    add("--wind", default="0,0", metavar="E,N",
+        help="wind (east, north) in m/s, blowing to; planned with (default 0,0)")
     add("--timeout", type=float, default=10.0, metavar="S",
         help="seconds to wait for the autopilot and for each answer (default 10)")
     add("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
@@ -694,7 +699,8 @@ def _main(argv: Sequence[str] | None) -> int:
                     state_dir=Path(args.state_dir).expanduser(),
                     profile_path=None if args.profile is None else Path(args.profile),
                     reserve_pct=args.reserve, on_low_battery=args.on_low_battery,
-                    timeout_s=args.timeout)
+                    timeout_s=args.timeout,
+                    wind_mps=tuple(parse_floats(args.wind, "--wind", 2)))
     asyncio.run(serve(config, host, port, token))
     return 0
 

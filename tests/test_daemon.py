@@ -21,7 +21,7 @@ import numpy as np
 import pymap3d
 import pytest
 
-from ecoflight_companion import daemon, maps
+from ecoflight_companion import daemon, link, maps, pipeline
 from ecoflight_companion.daemon_api import OPENAPI, BadRequest, make_app, parse_goal
 from ecoflight_companion.daemon_state import StateDir, write_json_atomic
 from ecoflight_companion.energy import default_profile
@@ -32,6 +32,7 @@ from sitl_mock import DEFAULT_HOME, MockAutopilot, free_udp_port
 
 HOME_LOCAL_M = (20.0, 20.0)  # where the mock's home lies in the test map
 GOAL_M = [100.0, 60.0, 11.0]
+WIND_MPS = (3.0, -1.0)  # the flight fixture's daemon plans in this wind
 IN_BUILDING_M = [60.0, 60.0, 11.0]
 OFF_MAP_M = [500.0, 60.0, 11.0]
 
@@ -179,6 +180,8 @@ def test_bad_options_are_one_sentence_and_exit_2(tmp_path, capsys):
          "cannot be read"),
         (["--map", str(tmp_path / "notamap.npz"), "--state-dir", str(tmp_path / "s")],
          "notamap.npz"),
+        (["--map", str(tmp_path / "city.npz"), "--wind", "3"],
+         "--wind takes 2 comma-separated numbers"),
     ]
     for argv, fragment in cases:
         assert daemon.main(argv) == 2, argv
@@ -210,7 +213,7 @@ def flight(tmp_path_factory):
     _city(tmp / "city.npz")
     port = free_udp_port()
     mocks = [MockAutopilot(("127.0.0.1", port), speedup=20.0).start()]
-    running = Daemon(tmp, f"udpin://127.0.0.1:{port}")
+    running = Daemon(tmp, f"udpin://127.0.0.1:{port}", "--wind", ",".join(map(str, WIND_MPS)))
     try:
         running.wait_for(_link_up, "the link to come up")
         yield running, mocks, port
@@ -263,6 +266,15 @@ def test_a_goal_is_uploaded_verified_shown_and_flown_to_the_end(flight):
     local = maps.geodetic_to_enu(maps.load(running.map_path), last_nav[4], last_nav[5],
                                  DEFAULT_HOME[2] + last_nav[6])
     assert np.allclose(local, GOAL_M, atol=1.5)  # the last waypoint is the goal's voxel
+    # Planned in the daemon's --wind: the very flow of ecoflight-upload gives the same figure.
+    state = link.VehicleState(url="", flavour="px4", home=DEFAULT_HOME, position=DEFAULT_HOME,
+                              relative_alt_m=0.0, battery=link.Battery(1.0, None, None))
+    city = maps.load(running.map_path)
+    expected = {wind: pipeline.prepare(city, default_profile(), state, pipeline.UploadRequest(
+        map_path=running.map_path, goal_m=tuple(GOAL_M), wind=wind)).energy_j
+        for wind in (WIND_MPS, (0.0, 0.0))}
+    assert body["summary"]["energy_j"] == pytest.approx(expected[WIND_MPS], abs=0.1)
+    assert abs(expected[WIND_MPS] - expected[(0.0, 0.0)]) > 1.0
     shown = running.get("/v1/status")[1]
     assert shown["mission"]["id"] == mission_id and shown["vehicle_mission"]["matches"]
 
