@@ -66,7 +66,12 @@ import numpy as np
 from scipy import ndimage
 
 from ecoflight_companion.errors import InputError, MapError
-from ecoflight_companion.maps import DEFAULT_CEILING_AGL_M, MAX_VOXELS, ObstacleMap, _layers
+from ecoflight_companion.maps import (
+    DEFAULT_CEILING_AGL_M,
+    MAX_VOXELS,
+    ObstacleMap,
+    layer_count,
+)
 
 #: Refuse a grid of more cells than this before allocating it.
 MAX_CELLS = 2 * 10**8
@@ -139,7 +144,7 @@ def _grid_shape(name: str, width_m: float, depth_m: float, resolution_m: float,
             "choose a coarser --resolution or a smaller area."
         )
     # The ground is not known yet; the ceiling alone bounds the layers from below.
-    voxels = cells * _layers(0.0, ceiling_agl_m, vertical_resolution_m)
+    voxels = cells * layer_count(0.0, ceiling_agl_m, vertical_resolution_m)
     if voxels > MAX_VOXELS:
         raise MapError(
             f"{name}: a {nx} x {ny} grid up to a {ceiling_agl_m:g} m ceiling at "

@@ -87,7 +87,7 @@ def validate(
                 f"{source}: key 'ground' has shape {ground.shape} but 'heights' has "
                 f"{heights.shape}; they must be equal."
             )
-    nz = _layers(float(ground.max()), ceiling_agl, vertical_resolution)
+    nz = layer_count(float(ground.max()), ceiling_agl, vertical_resolution)
     if nx * ny * nz > MAX_VOXELS:
         raise MapError(
             f"{source}: the map is {nx} x {ny} x {nz} = {nx * ny * nz:.3g} voxels, "
@@ -169,7 +169,8 @@ def _show(value: object) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def _layers(max_ground_m: float, ceiling_agl_m: float, vertical_resolution_m: float) -> int:
+def layer_count(max_ground_m: float, ceiling_agl_m: float,
+                vertical_resolution_m: float) -> int:
     """Number of voxel layers from the datum up to the highest allowed flight."""
     return max(1, math.ceil((max_ground_m + ceiling_agl_m) / vertical_resolution_m))
 
@@ -247,7 +248,7 @@ class ObstacleMap:
     @property
     def nz(self) -> int:
         """Voxel layers from the datum up to max(ground) + ceiling_agl."""
-        return _layers(float(self.ground.max()), self.ceiling_agl, self.vertical_resolution)
+        return layer_count(float(self.ground.max()), self.ceiling_agl, self.vertical_resolution)
 
     @property
     def extent_m(self) -> tuple[float, float, float]:
@@ -359,7 +360,7 @@ def _check_size_from_headers(npz, headers, name: str) -> None:
             else DEFAULT_CEILING_AGL_M
         )
         # Ground is not read yet; the ceiling alone gives a lower bound on the layers.
-        voxels = cells * _layers(0.0, ceiling, vres)
+        voxels = cells * layer_count(0.0, ceiling, vres)
         if voxels > MAX_VOXELS:
             raise MapError(
                 f"{name}: key 'heights' has shape {shape}, which with the ceiling makes "
