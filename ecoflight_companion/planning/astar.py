@@ -21,6 +21,7 @@ The edge cost of a move is taken at the layer of the voxel it leaves.
 
 from __future__ import annotations
 
+import mmap
 from dataclasses import dataclass
 
 import numpy as np
@@ -252,11 +253,15 @@ def _sift_down(keys, nodes, where, size):
         first = 4 * pos + 1
         if first >= size:
             break
-        child = first
-        last = min(first + 4, size)
-        for c in range(first + 1, last):
-            if keys[c] < keys[child]:
-                child = c
+        if first + 4 <= size:  # all four children: a tournament the compiler makes branch-free
+            a = first if keys[first] <= keys[first + 1] else first + 1
+            b = first + 2 if keys[first + 2] <= keys[first + 3] else first + 3
+            child = a if keys[a] <= keys[b] else b
+        else:
+            child = first
+            for c in range(first + 1, size):
+                if keys[c] < keys[child]:
+                    child = c
         if keys[child] >= key:
             break
         keys[pos] = keys[child]
@@ -404,6 +409,24 @@ def _trace_back(state, box, moves, goal):
     return cells
 
 
+def _fresh_pages(count: int, dtype) -> np.ndarray:
+    """A zeroed array on fresh 4 KiB pages: only the pages a search touches take memory.
+
+    Not np.zeros/np.empty: NumPy asks Linux for transparent huge pages on large
+    arrays, and a search touches bricks scattered over the box, each of which
+    then faults in and zeroes a whole 2 MiB page (the 1000 x 1000 x 120 city of
+    benchmarks/plan_speed.py: 880 MB instead of 90 MB, and a third slower).
+    """
+    if not hasattr(mmap, "MAP_PRIVATE"):  # not POSIX: no such advice to avoid
+        return np.zeros(count, dtype=dtype)
+    buf = mmap.mmap(-1, max(1, count * np.dtype(dtype).itemsize), flags=mmap.MAP_PRIVATE)
+    try:
+        buf.madvise(mmap.MADV_NOHUGEPAGE)
+    except (AttributeError, OSError):  # no such advice, or a kernel without huge pages
+        pass
+    return np.frombuffer(buf, dtype=dtype, count=count)
+
+
 def full_box(occ) -> tuple[int, int, int, int, int, int]:
     """The search box covering the whole occupancy grid."""
     return (0, occ.nx, 0, occ.ny, 0, occ.nz)
@@ -458,10 +481,9 @@ def lattice_search(
     if volume >= 2**31:
         raise ValueError(f"a search box of {volume} (padded) voxels is too large for int32 ids")
     box_arr = np.array(box + (sbx, sby), dtype=np.int64)
-    # np.zeros/np.empty map fresh pages: only the voxels the search touches use memory.
-    state = np.zeros(volume, dtype=np.uint8)
-    g = np.empty(volume, dtype=np.float64)
-    where = np.empty(volume, dtype=np.int32)
+    state = _fresh_pages(volume, np.uint8)
+    g = _fresh_pages(volume, np.float64)
+    where = _fresh_pages(volume, np.int32)
     t, expansions = _search_box(
         occ.min_free_iz, occ.max_free_iz, box_arr, table, _MOVES64, _NEEDS,
         np.ascontiguousarray(vertices[..., 0]), np.ascontiguousarray(vertices[..., 1]),
