@@ -31,6 +31,19 @@ def parse_floats(text: str, name: str, count: int) -> list[float]:
     return values
 
 
+def parse_speed(text: str) -> str | float:
+    """Parse --speed: "auto" (chosen with the path) or a cruise speed in m/s above 0."""
+    if text == "auto":
+        return "auto"
+    try:
+        speed = float(text)
+    except ValueError:
+        speed = float("nan")
+    if not speed > 0:
+        raise InputError(f"--speed takes 1 number in m/s above 0, or 'auto', got {text!r}.")
+    return speed
+
+
 def run(main: Callable[[Sequence[str] | None], int], argv: Sequence[str] | None = None) -> int:
     """Run a program's `main`, turning any EcoFlightError into one line on stderr."""
     try:
@@ -43,4 +56,5 @@ def run(main: Callable[[Sequence[str] | None], int], argv: Sequence[str] | None 
         return 130
 
 
-__all__ = ["ArgumentParser", "parse_triple", "parse_floats", "run", "InputError"]
+__all__ = ["ArgumentParser", "parse_triple", "parse_floats", "parse_speed", "run",
+           "InputError"]

@@ -19,7 +19,13 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from ecoflight_companion import energy, maps
-from ecoflight_companion.cli.common import ArgumentParser, parse_floats, parse_triple, run
+from ecoflight_companion.cli.common import (
+    ArgumentParser,
+    parse_floats,
+    parse_speed,
+    parse_triple,
+    run,
+)
 from ecoflight_companion.errors import InputError
 from ecoflight_companion.mission import ENDINGS, FLAVOURS
 from ecoflight_companion.missionfiles import default_mission_path, write_mission_file
@@ -93,12 +99,6 @@ def write_mission(city: maps.ObstacleMap, map_path: str, model: energy.EnergyMod
     return write_mission_file(mission, out)
 
 
-def _speed(text: str) -> str | float:
-    if text == "auto":
-        return "auto"
-    return parse_floats(text, "--speed", 1)[0]
-
-
 def battery_pct(result: PlanResult, profile: energy.DroneProfile) -> float:
     """The flight's energy as a share of the full battery, in %."""
     return 100.0 * result.energy_j / 3600.0 / profile.battery_capacity_wh
@@ -155,7 +155,7 @@ def _main(argv: Sequence[str] | None) -> int:
     start = parse_triple(args.start, "--start")
     goal = parse_triple(args.goal, "--goal")
     wind = tuple(parse_floats(args.wind, "--wind", 2))
-    speed = _speed(args.speed)
+    speed = parse_speed(args.speed)
     for option, value in (("--clearance", args.clearance), ("--margin", args.margin)):
         if not value >= 0:
             raise InputError(f"{option} takes metres >= 0, got {value!r}.")

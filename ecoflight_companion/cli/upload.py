@@ -11,7 +11,13 @@ import sys
 from collections.abc import Sequence
 
 from ecoflight_companion import pipeline
-from ecoflight_companion.cli.common import ArgumentParser, parse_floats, parse_triple, run
+from ecoflight_companion.cli.common import (
+    ArgumentParser,
+    parse_floats,
+    parse_speed,
+    parse_triple,
+    run,
+)
 from ecoflight_companion.errors import InputError
 from ecoflight_companion.link import DEFAULT_URL
 from ecoflight_companion.mission import ENDINGS
@@ -61,18 +67,6 @@ def build_parser() -> ArgumentParser:
     return parser
 
 
-def _speed(text: str) -> str | float:
-    if text == "auto":
-        return "auto"
-    try:
-        speed = float(text)
-    except ValueError:
-        speed = float("nan")
-    if not speed > 0:
-        raise InputError(f"--speed takes 'auto' or a speed in m/s above 0, got {text!r}.")
-    return speed
-
-
 def request_from_args(args) -> pipeline.UploadRequest:
     """The pipeline request for parsed options (InputError on a malformed value)."""
     if not args.timeout > 0:
@@ -85,7 +79,7 @@ def request_from_args(args) -> pipeline.UploadRequest:
         url=args.connect,
         start_m=None if args.start is None else parse_triple(args.start, "--start"),
         profile_path=args.profile,
-        speed=_speed(args.speed),
+        speed=parse_speed(args.speed),
         wind=tuple(parse_floats(args.wind, "--wind", 2)),
         end=args.end,
         reserve_pct=args.reserve,
