@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-slow clean
+.PHONY: demo test test-slow test-sitl clean
 
 $(BIN)/activate: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,6 +19,10 @@ test: $(BIN)/activate
 
 test-slow: $(BIN)/activate
 	$(BIN)/python -m pytest -m slow
+
+# The real-autopilot flights alone; a missing SITL binary fails here instead of skipping.
+test-sitl: $(BIN)/activate
+	ECOFLIGHT_REQUIRE_SITL=1 $(BIN)/python -m pytest -m sitl tests/sitl
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -44,7 +44,7 @@ from aiohttp import web
 
 from ecoflight_companion import link as mavlink
 from ecoflight_companion import maps, pipeline
-from ecoflight_companion.cli.common import ArgumentParser, parse_floats, run
+from ecoflight_companion.cli.common import PROFILE_HELP, ArgumentParser, parse_floats, run
 from ecoflight_companion.daemon_api import GoalRequest, make_app
 from ecoflight_companion.daemon_state import (
     GoalRecord,
@@ -104,20 +104,61 @@ def load_flyable_map(path: str | os.PathLike) -> maps.ObstacleMap:
 def remaining_path_m(obstacle_map: maps.ObstacleMap, record: MissionRecord, current: int,
                      position_m: Sequence[float]) -> np.ndarray:
     """The polyline still to fly: from `position_m` (ENU) through the positional
-    items from `current` on (waypoints, loiters, land), in the map's ENU metres."""
-    home_alt = record.home[2]
+    items from `current` on (waypoints, loiters, land), in the map's ENU metres
+    (heights relative to home, as the items carry them: `pipeline.height_m`)."""
+    home = tuple(record.home)
     points = [list(position_m)]
     for item in record.mission_items()[current:]:
         if item.command in _PATH_COMMANDS and item.frame in _RELATIVE_FRAMES and (
                 item.x or item.y):
-            points.append(maps.geodetic_to_enu(obstacle_map, item.x / 1e7, item.y / 1e7,
-                                               home_alt + item.z))
+            x, y, _ = maps.geodetic_to_enu(obstacle_map, item.x / 1e7, item.y / 1e7, home[2])
+            points.append((x, y, pipeline.height_m(obstacle_map, home, item.z)))
     return np.asarray(points, dtype=np.float64)
 
 
 def _planning_pool() -> ProcessPoolExecutor:
     # spawn, not fork: MAVSDK runs threads, and a forked copy of them is undefined.
-    return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+    # The worker ends with the daemon however the daemon ends (_die_with_parent).
+    return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_die_with_parent, initargs=(os.getpid(),))
+
+
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """In the planning worker, first of all: end when the daemon `parent_pid` ends.
+
+    The worker waits for work on a pipe whose write end it holds itself, so it
+    never sees the daemon go: without this a daemon killed with SIGKILL (or by
+    the OOM killer, or a crash) leaves the worker, the planner loaded (~250 MB),
+    and through it multiprocessing's resource tracker, running under init for
+    good. On Linux the kernel kills the worker the moment the daemon dies
+    (PR_SET_PDEATHSIG; it follows the thread that started the worker: the pool
+    starts it from the thread that submits, the event loop's, which lives as
+    long as the daemon). Elsewhere a thread watches the parent pid; it cannot
+    run while a plan holds the GIL, so there the worker ends after that plan.
+    """
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            armed = libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0
+        except (OSError, AttributeError):
+            armed = False
+        if armed:
+            if os.getppid() != parent_pid:  # the daemon died before the prctl took hold
+                os._exit(1)
+            return
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def _warm_up() -> None:
@@ -163,12 +204,15 @@ class Service:
         self.position: tuple[float, float, float, float] | None = None
         self.battery: mavlink.Battery | None = None
         self.progress: tuple[int, int] | None = None
+        self.flight: mavlink.FlightState | None = None  # armed, landed, speeds
         self.vehicle_mission: dict | None = None  # the last comparison with the vehicle
         self.planning: dict | None = None
         self.alerts: deque[str] = deque(maxlen=20)
         self._goal_lock = asyncio.Lock()
         self._battery_handled: set[str] = set()
         self._starting: set[str] = set()  # started here, not yet seen flying
+        # Started missions the vehicle has flown in the air: the furthest item it reported.
+        self._airborne: dict[str, int] = {}
         self._pool: ProcessPoolExecutor | None = None
         self._tasks: list[asyncio.Task] = []
 
@@ -236,6 +280,7 @@ class Service:
                 self.link_status.update(up=False)
                 # Unknown until the next connection says otherwise.
                 self.position = self.battery = self.progress = self.vehicle_mission = None
+                self.flight = None
                 # A goal may still be finishing on this link (its own timeouts end it).
                 async with self._goal_lock:
                     await vehicle.close()
@@ -259,7 +304,8 @@ class Service:
                 # The reads below may answer from MAVSDK's cache: the heartbeat says alive.
                 if not await vehicle.is_connected():
                     raise LinkError(f"no heartbeat from {self.config.url}.")
-                self.position = await vehicle.position(timeout_s=2.0)
+                self.flight = await vehicle.flight_state(timeout_s=2.0)
+                self.position = (*self.flight.position, self.flight.relative_alt_m)
                 self.battery = await vehicle.battery(timeout_s=2.0)
                 self.progress = await vehicle.mission_progress(timeout_s=2.0)
                 silent = 0
@@ -359,8 +405,8 @@ class Service:
         goal_m = request.goal_m
         if goal_m is None:
             lat, lon, alt_rel = request.goal_geodetic
-            goal_m = tuple(float(v) for v in
-                           maps.geodetic_to_enu(self.map, lat, lon, state.home[2] + alt_rel))
+            x, y, _ = maps.geodetic_to_enu(self.map, lat, lon, state.home[2])
+            goal_m = (float(x), float(y), float(pipeline.height_m(self.map, state.home, alt_rel)))
         flying = self._current_record(("started",))
         mission_id = self.state.new_mission_id()
         upload = pipeline.UploadRequest(
@@ -405,8 +451,9 @@ class Service:
         self._set_goal(goal, "verified")
         self.vehicle_mission = {"mission_id": record.id, "matches": True, "differences": []}
         started = False
-        if flying is not None and state.relative_alt_m >= pipeline.ON_GROUND_BELOW_M:
-            await vehicle.start_mission()  # replanned in flight: fly the new one now
+        if flying is not None and not state.on_ground:
+            # Replanned in flight: fly the new one now, from its first leg.
+            await vehicle.start_mission(first_item=prepared.mission.first_flown_seq)
             started = True
         elif request.start_mission:
             await self._arm_and_start(vehicle)
@@ -426,8 +473,11 @@ class Service:
             raise RuntimeError("the planning worker died; it was restarted") from None
 
     async def _arm_and_start(self, vehicle: mavlink.Link) -> None:
-        await vehicle.wait_position_fix()
-        await vehicle.arm_and_start()
+        def on_wait(line: str) -> None:
+            if self.planning is not None:
+                self.planning["step"] = line
+
+        await vehicle.arm_and_start(progress=on_wait)
 
     async def start_mission(self, mission_id: str) -> dict:
         """Arm and start `mission_id`, which must be the mission the vehicle holds."""
@@ -459,7 +509,13 @@ class Service:
     # -- following a flight ------------------------------------------------
 
     async def _follow_flight(self, vehicle: mavlink.Link) -> None:
-        """Note the end of a started mission; check its battery margin on the way."""
+        """Note the end of a started mission; check its battery margin on the way.
+
+        The end is what the vehicle says (as `link.Link.follow_mission` reads
+        it): past the last item (PX4), or on it and landed and disarmed after
+        having flown (ArduPilot stays on its last item). Landed and disarmed
+        before that, the mission is "stopped" (a failsafe, an RTL, a pilot).
+        """
         record = self._current_record(("started",))
         if record is None or self.progress is None:
             return
@@ -469,8 +525,20 @@ class Service:
             if not (0 <= current < total):
                 return  # the vehicle still reports the previous mission's end
             self._starting.discard(record.id)
-        if total > 0 and current >= total:
+        flight = self.flight
+        if flight is not None and flight.landed is False:
+            self._airborne[record.id] = max(current, self._airborne.get(record.id, 0))
+        # ArduPilot's current item does not stay put once it has disarmed on the ground:
+        # the furthest item it reported in the air is what it flew to.
+        furthest = self._airborne.get(record.id, current)
+        down = (flight is not None and record.id in self._airborne and flight.landed
+                and not flight.armed)
+        if total > 0 and (current >= total or (down and furthest >= total - 1)):
             self._set_mission(record, "completed")
+            return
+        if down:
+            self._set_mission(record, "stopped", f"the vehicle landed and disarmed at item "
+                              f"{furthest} of {total}, before the end of the mission.")
             return
         if record.id in self._battery_handled or self._goal_lock.locked():
             return
@@ -484,7 +552,8 @@ class Service:
         charge = None if self.battery is None else self.battery.remaining_fraction
         if charge is None or self.position is None:
             return None
-        position_m = maps.geodetic_to_enu(self.map, *self.position[:3])
+        x, y, _ = maps.geodetic_to_enu(self.map, *self.position[:3])
+        position_m = (x, y, pipeline.height_m(self.map, tuple(record.home), self.position[3]))
         path_m = remaining_path_m(self.map, record, current, position_m)
         if len(path_m) < 2:
             return None
@@ -529,9 +598,14 @@ class Service:
                    "position": None}
         if self.position is not None:
             lat, lon, alt, rel = self.position
-            x, y, z = maps.geodetic_to_enu(self.map, lat, lon, alt)
+            x, y, _ = maps.geodetic_to_enu(self.map, lat, lon, alt)
+            z = (None if self.home is None
+                 else round(float(pipeline.height_m(self.map, self.home, rel)), 2))
             vehicle["position"] = {"lat": lat, "lon": lon, "alt_amsl": alt, "alt_rel": rel,
-                                   "local_m": [round(x, 2), round(y, 2), round(z, 2)]}
+                                   "local_m": [round(x, 2), round(y, 2), z]}
+        if self.flight is not None:
+            vehicle.update(armed=self.flight.armed, landed=self.flight.landed,
+                           ground_speed_mps=round(self.flight.ground_speed_mps, 2))
         battery = {"remaining_pct": None, "voltage_v": None,
                    "capacity_wh": self.profile.battery_capacity_wh,
                    "reserve_pct": self.config.reserve_pct}
@@ -635,7 +709,7 @@ def build_parser() -> ArgumentParser:
         help=f"MAVSDK connection URL (default {mavlink.DEFAULT_URL}; e.g. "
              "udpin://127.0.0.1:14541 behind mavlink-router, serial:///dev/ttyAMA0:921600)")
     add("--map", required=True, metavar="FILE", help="obstacle map (.npz) with an origin")
-    add("--profile", metavar="FILE", help="drone profile TOML (default: the shipped Iris)")
+    add("--profile", metavar="FILE|NAME", help=PROFILE_HELP)
     add("--listen", default=DEFAULT_LISTEN, metavar="HOST:PORT",
         help=f"address of the HTTP API (default {DEFAULT_LISTEN}; a non-loopback address "
              "needs --token-file)")

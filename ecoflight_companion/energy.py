@@ -172,8 +172,18 @@ class DroneProfile:
         return self.mass_kg * G_MPS2
 
 
+#: Profiles shipped in the package (profiles/NAME.toml), loadable by name.
+SHIPPED_PROFILES = ("iris", "arducopter-sitl")
+
+
+def shipped_profile_path(name: str) -> Path:
+    """The file of a shipped profile (one of SHIPPED_PROFILES)."""
+    return Path(str(resources.files("ecoflight_companion") / "profiles" / f"{name}.toml"))
+
+
 def load_profile(path: str | Path) -> DroneProfile:
-    """Load and check a drone profile from a TOML file (flat table of the fields).
+    """Load and check a drone profile from a TOML file (flat table of the fields), or a
+    shipped one by name ("iris", "arducopter-sitl") where no such file exists.
 
     Raises
     ------
@@ -182,6 +192,8 @@ def load_profile(path: str | Path) -> DroneProfile:
         non-numeric or out of range; the message names the file and field.
     """
     path = Path(path)
+    if str(path) in SHIPPED_PROFILES and not path.exists():
+        path = shipped_profile_path(str(path))
     try:
         with path.open("rb") as handle:
             values = tomllib.load(handle)
@@ -194,8 +206,7 @@ def load_profile(path: str | Path) -> DroneProfile:
 
 def default_profile() -> DroneProfile:
     """The shipped profile of an Iris-class quadrotor (profiles/iris.toml)."""
-    with resources.as_file(resources.files("ecoflight_companion") / "profiles" / "iris.toml") as p:
-        return load_profile(p)
+    return load_profile(shipped_profile_path("iris"))
 
 
 # --------------------------------------------------------------------------- wind
@@ -874,7 +885,8 @@ def battery_check(
 
 
 __all__ = [
-    "G_MPS2", "DroneProfile", "load_profile", "default_profile", "Wind", "as_wind",
+    "G_MPS2", "DroneProfile", "load_profile", "default_profile", "SHIPPED_PROFILES",
+    "shipped_profile_path", "Wind", "as_wind",
     "EnergyModel", "PaperModel", "RotorcraftModel", "MODELS", "energy_model",
     "EnergyLowerBound", "energy_lower_bound", "best_cruise_speed_mps",
     "max_endurance_speed_mps", "path_best_speed_mps", "BatteryReport", "battery_check",

@@ -19,32 +19,42 @@ This module is an edge: it does I/O and holds no physics.
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import math
+import re
+from collections import deque
 from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.exceptions import MavsdkConnectionError, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.mission_raw import MissionItem as MavsdkItem
 from mavsdk.asyncio.plugins.mission_raw import MissionPlan, MissionRawAsync
-from mavsdk.asyncio.plugins.telemetry import FixType, TelemetryAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.telemetry import LandedState, TelemetryAsync
 from mavsdk.logging import LogLevel, log_subscribe
+from mavsdk.plugins.mavlink_direct import MavlinkMessage
 
 from ecoflight_companion.errors import LinkError
 from ecoflight_companion.mission import MISSION_ITEM_FIELDS, MissionItem
+from ecoflight_companion.vehicle_limits import PARAMS
 
 #: The connection PX4 SITL (and a PX4 companion link) offers the offboard API on.
 DEFAULT_URL = "udpin://0.0.0.0:14540"
+
+#: Longest wait for the limiting parameters at the first `state` of a link (seconds).
+PARAM_BUDGET_S = 5.0
 
 #: Tries of a mission transfer before a timeout is final (MAVSDK retries each message
 #: a few times, which 20 % packet loss can exhaust).
 TRANSFER_ATTEMPTS = 3
 
 #: Telemetry rates this program needs; ArduPilot streams only what a link asks for.
-TELEMETRY_RATES_HZ = {"position": 2.0, "home": 1.0, "battery": 1.0, "in_air": 1.0,
-                      "gps_info": 1.0}
+TELEMETRY_RATES_HZ = {"position": 4.0, "home": 1.0, "battery": 1.0, "in_air": 1.0,
+                      "landed_state": 2.0, "velocity_ned": 4.0, "gps_info": 1.0}
 
 # MAV_FRAME pairs that mean the same position: the non-INT and INT form.
 _SAME_FRAME = {0: 0, 5: 0, 3: 3, 6: 3, 10: 10, 11: 10}
@@ -56,6 +66,26 @@ _POSITIONAL_COMMANDS = {16, 17, 18, 19, 21, 22, 31, 82, 84, 85}
 _ARDUPILOT_KEPT_PARAMS = {16: (1,), 17: (3,), 19: (1, 3), 20: (), 21: (1,), 22: (1,),
                           177: (1, 2), 178: (1, 2, 3)}
 _ALT_TOLERANCE_M = 0.01  # ArduPilot stores altitudes in centimetres
+# Messages read as the vehicle sent them (MAVSDK's telemetry lacks these fields):
+# SYS_STATUS's pre-arm bit, GLOBAL_POSITION_INT's time_boot_ms (the vehicle's own
+# clock, which a SITL runs faster than the wall's), BATTERY_STATUS's energy_consumed.
+# Each is asked for at the rate given (SET_MESSAGE_INTERVAL): ArduPilot sends only
+# what a link asks for.
+RAW_RATES_HZ = {"SYS_STATUS": (1, 2.0), "GLOBAL_POSITION_INT": (33, 4.0),
+                "BATTERY_STATUS": (147, 1.0), "EKF_STATUS_REPORT": (193, 1.0)}
+_PREARM_CHECK = 1 << 28  # MAV_SYS_STATUS_PREARM_CHECK
+# EKF_STATUS_REPORT flags (ArduPilot): an absolute horizontal position, and not the
+# constant-position mode it holds before GPS is in use. Its pre-arm bit is healthy
+# seconds before that, and AUTO is refused until then.
+_EKF_POS_HORIZ_ABS, _EKF_CONST_POS_MODE = 16, 128
+_SET_MESSAGE_INTERVAL = 511
+# EXTENDED_SYS_STATE landed_state: True on the ground, False in the air, None unknown.
+_LANDED = {LandedState.ON_GROUND: True, LandedState.IN_AIR: False,
+           LandedState.TAKING_OFF: False, LandedState.LANDING: False}
+# STATUSTEXTs that give a reason for a refusal (ArduPilot "PreArm: ...", "Arm: ...";
+# PX4 "Preflight Fail: ...", "Arming denied: ...").
+_REFUSAL = re.compile(r"prearm|pre-arm|preflight|arm(ing)?\b.*(denied|fail|refus)|^arm:",
+                      re.IGNORECASE)
 _log = logging.getLogger(__name__)
 
 
@@ -70,19 +100,24 @@ def _log_mavsdk(level: LogLevel, message: str, file: str | None, line: int) -> b
 class Battery:
     """What the vehicle reports about its battery (None: not reported).
 
-    remaining_fraction is 0..1; consumed_ah is the charge drawn since boot.
+    remaining_fraction is 0..1; consumed_ah is the charge drawn since boot;
+    consumed_j the energy drawn since boot (BATTERY_STATUS.energy_consumed).
     """
 
     remaining_fraction: float | None
     voltage_v: float | None
     consumed_ah: float | None
+    consumed_j: float | None = None
 
 
 @dataclass(frozen=True)
 class VehicleState:
-    """A snapshot of the vehicle: flavour, home, position, battery.
+    """A snapshot of the vehicle: flavour, home, position, battery, whether it flies.
 
-    home and position are (lat_deg, lon_deg, alt_amsl_m).
+    home and position are (lat_deg, lon_deg, alt_amsl_m). landed is the
+    vehicle's own landed state (EXTENDED_SYS_STATE): True on the ground,
+    False in the air, None where it does not say (then `on_ground` falls
+    back to the height above home).
     """
 
     url: str
@@ -91,16 +126,70 @@ class VehicleState:
     position: tuple[float, float, float]
     relative_alt_m: float
     battery: Battery
+    landed: bool | None = None
+    #: The autopilot's parameters that limit a mission (vehicle_limits.PARAMS), as read.
+    params: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def on_ground(self) -> bool:
+        """Landed by the vehicle's word, or (unknown) less than 1 m above home."""
+        return self.relative_alt_m < 1.0 if self.landed is None else self.landed
+
+
+@dataclass(frozen=True)
+class FlightState:
+    """Armed, landed (None: unknown), position (lat_deg, lon_deg, alt_amsl_m), speeds."""
+
+    armed: bool
+    landed: bool | None
+    position: tuple[float, float, float]
+    relative_alt_m: float
+    ground_speed_mps: float
+    climb_mps: float
+
+
+@dataclass(frozen=True)
+class TrackPoint:
+    """One sample of a flown track: seconds since the arm command, where, how fast."""
+
+    t_s: float
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+    alt_rel_m: float
+    ground_speed_mps: float
+    climb_mps: float
 
 
 @dataclass(frozen=True)
 class FlightReport:
-    """How a flown mission went: the items the vehicle passed, in order."""
+    """How a flown mission went: the items the vehicle passed, in order, and its track.
+
+    duration_s and the track's t_s are on the vehicle's clock where it sends
+    one (GLOBAL_POSITION_INT.time_boot_ms), else the wall's; wall_s is the
+    wall-clock time the flight took.
+    """
 
     items_reached: tuple[int, ...]
     duration_s: float
     battery_start: Battery
     battery_end: Battery
+    track: tuple[TrackPoint, ...] = ()
+    wall_s: float | None = None
+
+
+def _distance_m(item: MissionItem, state: FlightState) -> float:
+    """Horizontal distance from the vehicle to a positional item (equirectangular: metres
+    apart, not kilometres, so the flat-earth error is far below a GPS's)."""
+    lat_deg = item.x / 1e7
+    north_m = (state.position[0] - lat_deg) * 111_320.0
+    east_m = (state.position[1] - item.y / 1e7) * 111_320.0 * math.cos(math.radians(lat_deg))
+    return math.hypot(north_m, east_m)
+
+
+def _valid_fix(lat_deg: float, lon_deg: float) -> bool:
+    """A position worth reading: ArduPilot sends 0, 0 until its EKF has an origin."""
+    return not (math.isnan(lat_deg) or (lat_deg == 0.0 and lon_deg == 0.0))
 
 
 def _number(value: float) -> float | None:
@@ -229,6 +318,14 @@ class Link:
         self._telemetry = TelemetryAsync(system)
         self._mission = MissionRawAsync(system)
         self._action = ActionAsync(system)
+        self._param = ParamAsync(system)
+        # (loop time, text) of the autopilot's STATUSTEXTs: the reasons it gives for refusals.
+        self._texts: deque[tuple[float, str]] = deque(maxlen=50)
+        self._direct = MavlinkDirectAsync(system)
+        self._limit_params: dict[str, float] | None = None
+        self._raw: dict[str, dict] = {}  # the last of each RAW_RATES_HZ message, its fields
+        self._watches = [asyncio.ensure_future(self._watch_texts())] + [
+            asyncio.ensure_future(self._watch_raw(name)) for name in RAW_RATES_HZ]
         # MAVSDK calls still running in executor threads: close() lets them
         # finish (MAVSDK's own retries bound them) before destroying the library
         # they run in.
@@ -242,6 +339,9 @@ class Link:
 
     async def close(self) -> None:
         """Wait for MAVSDK calls still in flight, then release MAVSDK."""
+        for watch in self._watches:
+            watch.cancel()
+        await asyncio.gather(*self._watches, return_exceptions=True)
         if self._running:
             await asyncio.wait(self._running, timeout=15.0)
         self._mavsdk.destroy()
@@ -333,20 +433,66 @@ class Link:
                 return False
             return True
 
+        async def ask_raw(name: str) -> bool:
+            message_id, rate_hz = RAW_RATES_HZ[name]
+            return await self._command(_SET_MESSAGE_INTERVAL, f"the {name} rate request",
+                                       timeout_s, message_id, 1e6 / rate_hz)
+
         names = list(TELEMETRY_RATES_HZ)
-        answers = await asyncio.gather(*(ask(n, TELEMETRY_RATES_HZ[n]) for n in names))
-        return dict(zip(names, answers))
+        answers = await asyncio.gather(*(ask(n, TELEMETRY_RATES_HZ[n]) for n in names),
+                                       *(ask_raw(n) for n in RAW_RATES_HZ))
+        return dict(zip(names + list(RAW_RATES_HZ), answers))
+
+    async def _command(self, command: int, what: str, timeout_s: float | None,
+                       *params: float) -> bool:
+        """Send COMMAND_LONG `command` with `params`; True if the vehicle accepted it."""
+        values = {f"param{k}": float(v) for k, v in enumerate((*params, 0, 0, 0, 0, 0, 0, 0)[:7],
+                                                              start=1)}
+        target = await self._system.get_system_id()
+        message = MavlinkMessage(
+            message_name="COMMAND_LONG", system_id=0, component_id=0,
+            target_system_id=target, target_component_id=1,
+            fields_json=json.dumps({"target_system": target, "target_component": 1,
+                                    "command": command, "confirmation": 0, **values}))
+        try:
+            ack = await self._call(self._direct.send_command(message), what, timeout_s)
+        except LinkError:
+            return False
+        try:
+            return json.loads(ack.fields_json or "{}").get("result") == 0
+        except ValueError:
+            return False
+
+    async def _watch_raw(self, name: str) -> None:
+        stream = self._direct.subscribe_message(name)
+        try:
+            async for message in stream:
+                try:
+                    self._raw[name] = json.loads(message.fields_json)
+                except ValueError:
+                    continue
+        finally:
+            await stream.aclose()
+
+    def vehicle_time_s(self) -> float | None:
+        """The vehicle's clock (GLOBAL_POSITION_INT.time_boot_ms) as last heard, seconds.
+
+        A simulator running faster than real time runs this clock faster too:
+        durations of a flight are measured on it, not on the wall.
+        """
+        fields = self._raw.get("GLOBAL_POSITION_INT")
+        return None if fields is None else fields.get("time_boot_ms", 0) / 1000.0
 
     async def home(self, timeout_s: float | None = None) -> tuple[float, float, float]:
         """Home position (lat_deg, lon_deg, alt_amsl_m), from HOME_POSITION."""
         home = await self._latest("home", "home position (HOME_POSITION)", timeout_s,
-                                  lambda h: not math.isnan(h.latitude_deg))
+                                  lambda h: _valid_fix(h.latitude_deg, h.longitude_deg))
         return (home.latitude_deg, home.longitude_deg, home.absolute_altitude_m)
 
     async def position(self, timeout_s: float | None = None) -> tuple[float, float, float, float]:
         """Position (lat_deg, lon_deg, alt_amsl_m, relative_alt_m), from GLOBAL_POSITION_INT."""
         position = await self._latest("position", "position (GLOBAL_POSITION_INT)", timeout_s,
-                                      lambda p: not math.isnan(p.latitude_deg))
+                                      lambda p: _valid_fix(p.latitude_deg, p.longitude_deg))
         return (position.latitude_deg, position.longitude_deg,
                 position.absolute_altitude_m, position.relative_altitude_m)
 
@@ -368,34 +514,47 @@ class Link:
             except LinkError:
                 battery = await self._first(self._telemetry.subscribe_battery(), what, timeout_s)
         remaining_pct = _number(battery.remaining_percent)
+        energy_hj = self._raw.get("BATTERY_STATUS", {}).get("energy_consumed", -1)
         return Battery(
             remaining_fraction=None if remaining_pct is None else remaining_pct / 100.0,
             voltage_v=_number(battery.voltage_v),
             consumed_ah=_number(battery.capacity_consumed_ah),
+            consumed_j=None if energy_hj < 0 else 100.0 * energy_hj,  # -1: not reported
         )
 
+    async def landed(self, timeout_s: float | None = None) -> bool | None:
+        """The vehicle's landed state (EXTENDED_SYS_STATE): True on the ground, False in
+        the air, None if it does not say."""
+        state = await self._call(self._telemetry.landed_state(), "the landed state", timeout_s)
+        return _LANDED.get(state)
+
     async def state(self, timeout_s: float | None = None) -> VehicleState:
-        """Home, position and battery, read together (rates requested first)."""
+        """Home, position, battery and landed state, read together (rates requested first).
+
+        Home and position are waited for until they are real fixes: ArduPilot
+        sends position 0, 0 and no home until its EKF has an origin.
+        """
         await self.request_rates()
         home, position, battery = await asyncio.gather(
             self.home(timeout_s), self.position(timeout_s), self.battery(timeout_s)
         )
         return VehicleState(
             url=self.url, flavour=self.flavour, home=home, position=position[:3],
-            relative_alt_m=position[3], battery=battery,
+            relative_alt_m=position[3], battery=battery, landed=await self.landed(timeout_s),
+            params=await self.limit_parameters(timeout_s),
         )
 
-    async def wait_position_fix(self, timeout_s: float | None = None) -> None:
-        """Wait until the GPS reports a 3-D fix (GPS_RAW_INT).
+    async def limit_parameters(self, timeout_s: float | None = None) -> dict[str, float]:
+        """The parameters that limit a mission (vehicle_limits.PARAMS), read once per link.
 
-        The GPS report rather than MAVSDK's health flags: ArduPilot derives
-        those from EKF messages a link may not get, while every autopilot
-        sends GPS_RAW_INT; an arming check still has the last word.
+        Once: they are set on the ground, not in flight, and a vehicle that
+        serves no parameters would cost every read its whole budget (at most
+        PARAM_BUDGET_S).
         """
-        await self._first(
-            self._telemetry.subscribe_gps_info(), "3-D GPS fix (GPS_RAW_INT)", timeout_s,
-            lambda gps: gps.fix_type >= FixType.FIX_3D,
-        )
+        if self._limit_params is None:
+            self._limit_params = await self.parameters(
+                PARAMS[self.flavour], min(self._timeout(timeout_s), PARAM_BUDGET_S))
+        return dict(self._limit_params)
 
     # -- mission ---------------------------------------------------------
 
@@ -469,19 +628,135 @@ class Link:
         """Remove every mission item from the vehicle."""
         await self._call(self._mission.clear_mission(), "the mission clear", timeout_s)
 
+    # -- vehicle parameters ------------------------------------------------
+
+    async def parameters(self, names: Sequence[str],
+                         timeout_s: float | None = None) -> dict[str, float]:
+        """The values of the named autopilot parameters (PARAM_VALUE), as floats.
+
+        A name the autopilot does not have or does not answer for is left out
+        (an older firmware, the other flavour's name, a lossy link), so the
+        caller falls back to its own figure (`vehicle_limits` says which);
+        reading stops when `timeout_s` is spent, keeping what arrived.
+        """
+        values: dict[str, float] = {}
+        try:
+            async with asyncio.timeout(self._timeout(timeout_s)):
+                for name in names:
+                    # ArduPilot keeps some as integers (LAND_SPEED): MAVSDK then
+                    # answers WRONG_TYPE to the float read.
+                    for getter in (self._param.get_param_float, self._param.get_param_int):
+                        try:
+                            value = await self._call(getter(name), f"the parameter {name}",
+                                                     timeout_s)
+                        except LinkError:
+                            continue
+                        values[name] = float(value)
+                        break
+        except TimeoutError:
+            _log.info("parameters: %d of %d read from %s in time", len(values), len(names),
+                      self.url)
+        return values
+
     # -- flight ----------------------------------------------------------
 
-    async def arm_and_start(self, timeout_s: float | None = None) -> None:
-        """Arm, then start the uploaded mission from its first item."""
-        await self._call(self._action.arm(), "the arm command", timeout_s)
-        await self.start_mission(timeout_s)
+    def status_texts(self, since_s: float = 0.0) -> list[str]:
+        """The autopilot's STATUSTEXT messages received since `since_s` (loop time)."""
+        return [text for t, text in self._texts if t >= since_s]
 
-    async def start_mission(self, timeout_s: float | None = None) -> None:
-        """Switch to mission mode (an armed, flying vehicle flies the uploaded mission now)."""
+    def _why_not(self, since_s: float) -> str:
+        """The autopilot's own latest reason since `since_s` ("PreArm: ..."), or ''."""
+        texts = self.status_texts(since_s) or self.status_texts()
+        reasons = [t for t in texts if _REFUSAL.search(t)]
+        return (reasons or texts or [""])[-1]
+
+    async def _watch_texts(self) -> None:
+        stream = self._telemetry.subscribe_status_text()
+        try:
+            async for status in stream:
+                self._texts.append((asyncio.get_running_loop().time(), status.text))
+        finally:
+            await stream.aclose()
+
+    async def wait_ready_to_arm(self, timeout_s: float | None = None,
+                                progress: Callable[[str], None] | None = None) -> bool:
+        """Wait until the autopilot says it may be armed (SYS_STATUS pre-arm checks, as
+        MAVSDK's health.is_armable reads them); True if it did within the timeout.
+
+        `progress` gets a line every few seconds with the autopilot's latest
+        reason ("PreArm: EKF3 waiting for GPS config data"). Not ready in
+        time is not an error here: the arm command has the last word, and its
+        refusal carries the reason.
+        """
+        timeout_s = self._timeout(timeout_s)
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
+        said = -math.inf
+        while True:
+            if await self._ready_to_arm(timeout_s):
+                return True
+            now = loop.time()
+            if now >= deadline:
+                return False
+            if progress is not None and now - said >= 5.0:
+                reason = self._why_not(now - 10.0)
+                progress("waiting for the vehicle to be ready to arm"
+                         + (f" (it says: {reason})" if reason else ""))
+                said = now
+            await asyncio.sleep(0.5)
+
+    async def _ready_to_arm(self, timeout_s: float | None) -> bool:
+        """SYS_STATUS's pre-arm check bit where the vehicle reports it, else MAVSDK's
+        health (which for ArduPilot stays False though its checks pass); and,
+        where the vehicle reports its EKF (ArduPilot), a position from GPS."""
+        ekf = self._raw.get("EKF_STATUS_REPORT")
+        if ekf is not None and (not ekf.get("flags", 0) & _EKF_POS_HORIZ_ABS
+                                or ekf.get("flags", 0) & _EKF_CONST_POS_MODE):
+            return False
+        status = self._raw.get("SYS_STATUS")
+        if status is not None and status.get("onboard_control_sensors_present", 0) & _PREARM_CHECK:
+            return bool(status.get("onboard_control_sensors_health", 0) & _PREARM_CHECK)
+        health = await self._call(self._telemetry.health(), "the health report", timeout_s)
+        return bool(health.is_armable)
+
+    async def arm_and_start(self, timeout_s: float | None = None,
+                            progress: Callable[[str], None] | None = None) -> None:
+        """Wait (up to the timeout) until the vehicle is ready, arm, start the mission.
+
+        Raises
+        ------
+        LinkError
+            The arm or the mission start refused; the message quotes the
+            autopilot's own reason (its latest STATUSTEXT, "PreArm: ...").
+        """
+        loop = asyncio.get_running_loop()
+        asked_s = loop.time()
+        ready = await self.wait_ready_to_arm(timeout_s, progress)
+        try:
+            await self._call(self._action.arm(), "the arm command", timeout_s)
+        except LinkError as error:
+            await asyncio.sleep(0.5)  # the reason follows the refusal within a few frames
+            reason = self._why_not(asked_s)
+            waited = "" if ready else (f" after waiting {self._timeout(timeout_s):g} s for it "
+                                       "to be ready")
+            raise LinkError(f"{str(error).rstrip('.')}{waited}"
+                            + (f"; the autopilot says: {reason!r}." if reason else ".")) from None
+        await self.start_mission(timeout_s, first_item=0)
+
+    async def start_mission(self, timeout_s: float | None = None, *,
+                            first_item: int | None = None) -> None:
+        """Fly the uploaded mission now, from `first_item` if given (MISSION_SET_CURRENT).
+
+        For a mission replaced in flight give the first new leg: ArduPilot
+        otherwise resumes at its old index in the new list.
+        """
+        if first_item is not None:
+            await self._call(self._mission.set_current_mission_item(first_item),
+                             f"setting the current mission item to {first_item}", timeout_s)
         await self._call(self._mission.start_mission(), "the mission start", timeout_s)
 
     async def return_to_launch(self, timeout_s: float | None = None) -> None:
-        """Command RTL."""
+        """Command RTL (the vehicle flies home and lands by its own rules)."""
         await self._call(self._action.return_to_launch(), "the return-to-launch command",
                          timeout_s)
 
@@ -489,97 +764,133 @@ class Link:
         """(current item, item count) as MAVSDK last heard it (MISSION_CURRENT).
 
         The count is 0 until MAVSDK has transferred or been told of a mission.
+        MAVSDK reports current == count once the last item is reached, which
+        PX4 says and ArduPilot does not: its current item stays on the last
+        one (see `flight_phase`).
         """
         progress = await self._call(self._mission.mission_progress(), "the mission progress",
                                     timeout_s)
-        return (int(progress.current), int(progress.total))
-
-    # Added for ecoflight-daemon (issue 8), which follows and redirects a flight.
+        return int(progress.current), int(progress.total)
 
     async def is_connected(self) -> bool:
         """Whether MAVSDK still hears the autopilot (False after ~3 s without a heartbeat)."""
         return await self._system.is_connected()
 
-    async def start_mission(self, timeout_s: float | None = None) -> None:
-        """(Re)start the uploaded mission without arming: for a mission replaced in flight."""
-        await self._call(self._mission.start_mission(), "the mission start", timeout_s)
+    async def flight_state(self, timeout_s: float | None = None) -> FlightState:
+        """Armed, landed state, position and ground speed, as last reported."""
+        armed, landed, position, velocity = await asyncio.gather(
+            self._call(self._telemetry.armed(), "the armed state", timeout_s),
+            self._call(self._telemetry.landed_state(), "the landed state", timeout_s),
+            self.position(timeout_s),
+            self._call(self._telemetry.velocity_ned(), "the velocity", timeout_s))
+        return FlightState(
+            armed=bool(armed), landed=_LANDED.get(landed), position=position[:3],
+            relative_alt_m=position[3],
+            ground_speed_mps=math.hypot(velocity.north_m_s, velocity.east_m_s),
+            climb_mps=-velocity.down_m_s)
 
-    async def mission_progress(self, timeout_s: float | None = None) -> tuple[int, int]:
-        """(current item, item count) as last reported; current == count when finished."""
-        progress = await self._call(self._mission.mission_progress(), "the mission progress",
-                                    timeout_s)
-        return int(progress.current), int(progress.total)
-
-    async def return_to_launch(self, timeout_s: float | None = None) -> None:
-        """Command RTL (the vehicle flies home and lands by its own rules)."""
-        await self._call(self._action.return_to_launch(), "the return-to-launch command",
-                         timeout_s)
-
-    async def fly_mission(
+    async def follow_mission(
         self,
-        item_count: int,
+        items: Sequence[MissionItem],
         on_item: Callable[[int, int], None] | None = None,
         *,
-        until_disarmed: bool = True,
+        until_landed: bool = True,
         timeout_s: float = 600.0,
+        sample_s: float = 0.25,
+        on_wait: Callable[[str], None] | None = None,
     ) -> FlightReport:
-        """Arm, start the uploaded mission and follow it to its end.
+        """Arm, start the uploaded `items` and follow them to the end the vehicle reports.
+
+        The end is what the vehicle says, never the item count alone: with
+        `until_landed`, the vehicle has been in the air, is on its last item
+        (or past it) and reports itself landed (EXTENDED_SYS_STATE) and
+        disarmed; otherwise (a mission ending in a loiter) it has reached the
+        last item, or holds within 3 m of it. A vehicle that lands and
+        disarms before its last item ends the flight with a LinkError.
 
         Parameters
         ----------
-        item_count : int
-            Items in the uploaded mission (MAVSDK does not always know it).
+        items : sequence of MissionItem
+            The mission the vehicle holds (as uploaded).
         on_item : callable(current, total), optional
             Called each time the vehicle moves on to another item.
-        until_disarmed : bool
-            Also wait for the vehicle to disarm (a mission that lands).
+        until_landed : bool
+            The mission ends on the ground (LAND, RTL).
         timeout_s : float
-            For the whole flight.
+            For the whole flight, from the arm command.
+        sample_s : float
+            Period of the recorded track (wall seconds).
+        on_wait : callable(str), optional
+            Lines while waiting for the vehicle to be ready to arm.
 
         Returns
         -------
         FlightReport
-            The items passed, in order, and the battery just before arming
-            and just after the end (fresh reports, not cached ones).
+            The items passed in order, the duration, the battery just before
+            arming and just after the end, and the track.
 
         Raises
         ------
         LinkError
-            Arming or starting refused, or the mission not over within timeout_s.
+            Arming or starting refused (with the autopilot's reason), the
+            vehicle down before the mission's end, or the end not reached
+            within timeout_s.
         """
         loop = asyncio.get_running_loop()
+        count = len(items)
+        last_seq = count - 1
         battery_start = await self.battery(fresh=True)
-        # Subscribed before the start, so no item change is missed.
-        stream = self._mission.subscribe_mission_progress()
-        # MAVSDK counts an item as reached with current = seq + 1; ArduPilot's item 0
-        # is home and is never flown.
-        first_seq = 1 if self.flavour == "ardupilot" else 0
-        current = first_seq
-        started = loop.time()
+        await self.request_rates()
+        await self.arm_and_start(progress=on_wait)
+        # The vehicle's clock where it sends one (a SITL's runs faster than the wall's).
+        on_vehicle_clock = self.vehicle_time_s() is not None
+
+        def clock() -> float:
+            return self.vehicle_time_s() if on_vehicle_clock else loop.time()
+
+        started, started_wall = clock(), loop.time()
+        reached: list[int] = []
+        track: list[TrackPoint] = []
+        airborne = False
+        current = -1
         try:
-            await self.arm_and_start()
             async with asyncio.timeout(timeout_s):
-                async for progress in stream:
-                    if progress.current != current:
-                        current = progress.current
+                while True:
+                    progress, total = await self.mission_progress()
+                    state = await self.flight_state()
+                    now = clock() - started
+                    track.append(TrackPoint(now, *state.position, state.relative_alt_m,
+                                            state.ground_speed_mps, state.climb_mps))
+                    # Only forwards: ArduPilot's current item moves once it has disarmed.
+                    if progress > current:
+                        reached.extend(range(max(current, 0), min(progress, count)))
+                        current = progress
                         if on_item is not None:
-                            on_item(current, item_count)
-                    if current >= item_count:
+                            on_item(current, count)
+                    airborne = airborne or state.landed is False
+                    on_last = current >= last_seq
+                    if until_landed and airborne and state.landed and not state.armed:
+                        if not on_last:
+                            raise LinkError(
+                                f"the vehicle at {self.url} landed and disarmed at item "
+                                f"{current} of {count}, before the end of its mission.")
                         break
-                if until_disarmed:
-                    await self._first(self._telemetry.subscribe_armed(), "disarm after landing",
-                                      timeout_s, lambda armed: not armed)
+                    if not until_landed and airborne and (
+                            current >= count
+                            or (on_last and _distance_m(items[last_seq], state) < 3.0)):
+                        break
+                    await asyncio.sleep(sample_s)
         except TimeoutError:
             raise LinkError(
                 f"the mission at {self.url} did not end within {timeout_s:g} s "
-                f"(at item {current} of {item_count})."
-            ) from None
-        finally:
-            await stream.aclose()
+                f"(at item {current} of {count}).") from None
+        reached.extend(range(max(current, 0), count))
+        first_seq = 1 if self.flavour == "ardupilot" else 0  # ArduPilot's item 0 is home
         return FlightReport(
-            items_reached=tuple(range(first_seq, current)), duration_s=loop.time() - started,
-            battery_start=battery_start, battery_end=await self.battery(fresh=True),
-        )
+            items_reached=tuple(seq for seq in dict.fromkeys(reached) if seq >= first_seq),
+            duration_s=clock() - started, battery_start=battery_start,
+            battery_end=await self.battery(fresh=True), track=tuple(track),
+            wall_s=loop.time() - started_wall)
 
 
 class _NoAnswer(LinkError):
@@ -668,6 +979,8 @@ __all__ = [
     "TRANSFER_ATTEMPTS",
     "Battery",
     "VehicleState",
+    "FlightState",
+    "TrackPoint",
     "FlightReport",
     "Link",
     "connect",

@@ -185,6 +185,15 @@ class Mission:
             self, "home", (to_dege7(lat) / 1e7, to_dege7(lon) / 1e7, float32(alt))
         )
 
+    @property
+    def first_flown_seq(self) -> int:
+        """The first item the vehicle flies: 1 for ArduPilot (item 0 is home), else 0.
+
+        A mission replacing another in flight is started here
+        (MISSION_SET_CURRENT): ArduPilot otherwise goes on at its old index.
+        """
+        return 1 if self.flavour == "ardupilot" else 0
+
 
 def home_item(home: tuple[float, float, float]) -> MissionItem:
     """ArduPilot's item 0: NAV_WAYPOINT at home, MAV_FRAME_GLOBAL, z = home altitude AMSL.

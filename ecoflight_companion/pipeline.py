@@ -67,9 +67,9 @@ from ecoflight_companion.errors import (
 from ecoflight_companion.mission import Mission, build_mission, resequence, summarize
 from ecoflight_companion.missionfiles import default_mission_path, write_plan, write_waypoints
 from ecoflight_companion.planning import PlanResult, check_speed, make_problem, plan
+from ecoflight_companion.vehicle_limits import VehicleLimits, limited_profile, vehicle_limits
 
-#: Below this height above home the vehicle counts as on the ground (it takes off first).
-ON_GROUND_BELOW_M = 1.0
+_EDGE_M = 1e-6  # positions this close outside the map's edge count as on it
 DEFAULT_OUT_DIR = Path("missions")
 
 
@@ -136,6 +136,7 @@ class UploadResult:
     timings_s: dict[str, float] = field(default_factory=dict)
     flight: mavlink.FlightReport | None = None
     flight_energy_j: float | None = None
+    limits: VehicleLimits | None = None
 
     def summary(self) -> dict:
         """The result as one JSON-ready dict (SI units, plus Wh and % for people)."""
@@ -159,6 +160,9 @@ class UploadResult:
             "distance_m": round(float(p.length_m), 1),
             "duration_s": round(self.duration_s, 1),
             "cruise_speed_mps": round(float(p.cruise_speed_mps), 2),
+            "vehicle_limits": None if self.limits is None else {
+                key: value if not isinstance(value, float) else round(value, 2)
+                for key, value in self.limits.as_dict().items()},
             "waypoints": int(len(p.waypoints_m)),
             "mission_items": len(self.mission.items),
             **{f"{name}_ms": round(1000.0 * self.timings_s.get(name, 0.0), 1)
@@ -172,6 +176,11 @@ class UploadResult:
                 "duration_s": round(self.flight.duration_s, 1),
                 "energy_j": None if self.flight_energy_j is None
                 else round(self.flight_energy_j, 1),
+                "cruise_speed_mps": round(cruise_speed_mps(self.flight), 2),
+                "wall_s": None if self.flight.wall_s is None else round(self.flight.wall_s, 1),
+                "last_position": None if not self.flight.track else {
+                    "lat": self.flight.track[-1].lat_deg, "lon": self.flight.track[-1].lon_deg,
+                    "alt_rel": round(self.flight.track[-1].alt_rel_m, 2)},
             },
         }
 
@@ -197,23 +206,46 @@ def output_paths(request: UploadRequest) -> tuple[Path, Path, Path]:
             base.with_name(base.name + ".backup.plan"))
 
 
+def height_m(obstacle_map: maps.ObstacleMap, home: tuple[float, float, float],
+             alt_rel_m: float | np.ndarray) -> float | np.ndarray:
+    """The map's z (metres above its datum) of a height `alt_rel_m` above `home`.
+
+    Vehicles hold altitude relative to where they took off (the barometer),
+    and missions carry it so: z = the ground at home + alt_rel. Never GPS
+    altitude minus the map origin's altitude, which may be in another datum
+    (OSM imports default it to 0 m). A home off the map takes the ground at
+    the nearest edge.
+    """
+    home_x, home_y, _ = maps.geodetic_to_enu(obstacle_map, *home)
+    width_m, depth_m, _ = obstacle_map.extent_m
+    ground_m = maps.ground_at(obstacle_map, min(max(home_x, 0.0), width_m - _EDGE_M),
+                              min(max(home_y, 0.0), depth_m - _EDGE_M))
+    return ground_m + alt_rel_m
+
+
 def start_from_vehicle(
-    obstacle_map: maps.ObstacleMap, occ: maps.Occupancy, position: tuple[float, float, float],
-    relative_alt_m: float,
+    obstacle_map: maps.ObstacleMap, occ: maps.Occupancy, state: mavlink.VehicleState,
 ) -> tuple[tuple[float, float, float], bool]:
-    """Where to plan from for a vehicle at `position` (lat, lon, alt_amsl), and whether it
-    is on the ground (then: the lowest free layer above it, where it takes off to).
+    """Where to plan from for the vehicle in `state`, and whether it is on the ground
+    (then: the lowest free layer above it, where it takes off to).
+
+    The height is the one the vehicle flies by: the ground at home (in the
+    map's datum) plus the vehicle's height above home, not GPS altitude minus
+    the map origin's altitude, which may be in another datum (or 0).
 
     Raises PlanInputError if the vehicle is outside the map.
     """
-    x, y, z = maps.geodetic_to_enu(obstacle_map, *position)
+    x, y, _ = maps.geodetic_to_enu(obstacle_map, *state.position)
+    # pymap3d gives -1e-10 m for a vehicle standing exactly on the map's corner.
+    x, y = (0.0 if -_EDGE_M < v < 0.0 else v for v in (x, y))
     width_m, depth_m, _ = obstacle_map.extent_m
     if not (0.0 <= x < width_m and 0.0 <= y < depth_m):
         raise PlanInputError(
             f"the vehicle is at x={x:.1f}, y={y:.1f} m, outside the map, which spans "
             f"x 0..{width_m:g} and y 0..{depth_m:g} m; give --start or move the vehicle."
         )
-    on_ground = relative_alt_m < ON_GROUND_BELOW_M
+    z = height_m(obstacle_map, state.home, state.relative_alt_m)
+    on_ground = state.on_ground
     if on_ground:
         # Take-off brings the vehicle straight up to the lowest layer it may fly in.
         ix, iy, _ = maps.enu_to_cell(obstacle_map, x, y, 0.0)
@@ -264,7 +296,9 @@ class Prepared:
     """A planned mission, ready to deliver: what `prepare` computes from the vehicle's state.
 
     energy_j and duration_s are those of the flown mission (`flown_path_m`:
-    take-off, path, landing or return), at the plan's cruise speed.
+    take-off, path, landing or return), at the plan's cruise speed. limits
+    are the vehicle's (its parameters, else the profile's) that the plan kept
+    within; warnings say where a request was bent to fit them.
     """
 
     start_m: tuple[float, float, float]
@@ -273,6 +307,8 @@ class Prepared:
     mission: Mission
     energy_j: float
     duration_s: float
+    limits: VehicleLimits
+    warnings: tuple[str, ...] = ()
 
 
 def prepare(obstacle_map: maps.ObstacleMap, profile: DroneProfile,
@@ -311,18 +347,26 @@ def prepare(obstacle_map: maps.ObstacleMap, profile: DroneProfile,
     >>> prepared.mission.flavour == state.flavour
     True
     """
-    model = energy_model("rotorcraft", profile)
+    limits = vehicle_limits(state.flavour, state.params, profile)
+    model = energy_model("rotorcraft", limited_profile(profile, limits))
+    warnings = []
+    speed = request.speed
+    if speed != "auto" and float(speed) > limits.max_speed_mps:
+        warnings.append(f"asked for {float(speed):g} m/s, but the vehicle flies at most "
+                        f"{limits.max_speed_mps:.1f} m/s ({limits.speed_limited_by}): "
+                        "planned at that speed")
+        speed = limits.max_speed_mps
     if request.start_m is None:
-        start_m, on_ground = start_from_vehicle(
-            obstacle_map, maps.occupancy(obstacle_map), state.position, state.relative_alt_m)
+        start_m, on_ground = start_from_vehicle(obstacle_map, maps.occupancy(obstacle_map),
+                                                state)
     else:
-        start_m, on_ground = request.start_m, state.relative_alt_m < ON_GROUND_BELOW_M
-    planned = plan(obstacle_map, start_m, request.goal_m, model, speed=request.speed,
+        start_m, on_ground = request.start_m, state.on_ground
+    planned = plan(obstacle_map, start_m, request.goal_m, model, speed=speed,
                    wind=request.wind)
     mission = mission_for_plan(obstacle_map, model, planned, state.home, on_ground=on_ground,
                                end=request.end, flavour=state.flavour, wind=request.wind)
     return Prepared(start_m, on_ground, planned, mission, mission.summary.energy_j,
-                    mission.summary.duration_s)
+                    mission.summary.duration_s, limits, tuple(warnings))
 
 
 def mission_for_plan(obstacle_map: maps.ObstacleMap, model: EnergyModel, planned: PlanResult,
@@ -390,6 +434,7 @@ async def deliver(vehicle: mavlink.Link, prepared: Prepared, state: mavlink.Vehi
         duration_s=prepared.duration_s, capacity_wh=profile.battery_capacity_wh,
         charge_fraction=state.battery.remaining_fraction,
         plan_path=plan_path, waypoints_path=waypoints_path, timings_s=clock.timings_s,
+        limits=prepared.limits, warnings=list(prepared.warnings),
     )
     result.battery = _battery(prepared.energy_j, profile, state.battery, request, result)
     with clock.measure("upload"):
@@ -473,7 +518,7 @@ async def upload(request: UploadRequest, progress: Progress = _noop) -> UploadRe
         result = await deliver(vehicle, prepared, state, profile, request, progress,
                                timings_s=clock.timings_s)
         if request.start_mission and not request.dry_run:
-            await _fly(vehicle, request, result, profile, progress)
+            await _follow_flight(vehicle, request, result, profile, progress)
     return result
 
 
@@ -554,31 +599,49 @@ async def _restore(vehicle: mavlink.Link, previous: list, request: UploadRequest
         await asyncio.sleep(0.5)
 
 
-async def _fly(vehicle: mavlink.Link, request: UploadRequest, result: UploadResult,
-               profile: DroneProfile, progress: Progress) -> None:
-    """Arm, start, follow to the end; record the energy the battery says was used."""
-    await vehicle.wait_position_fix()
+async def _follow_flight(vehicle: mavlink.Link, request: UploadRequest, result: UploadResult,
+                         profile: DroneProfile, progress: Progress) -> None:
+    """Arm (once the vehicle is ready), start, follow to the end the vehicle reports;
+    record the energy the battery says was used."""
     progress(Step("flight", "arming and starting the mission"))
 
     def on_item(current: int, total: int) -> None:
         progress(Step("flight", f"mission item {current} of {total}", current / max(total, 1)))
 
+    def on_wait(line: str) -> None:
+        progress(Step("flight", line))
+
     # Generous: the mission's own duration three times over, plus take-off and landing.
-    flight = await vehicle.fly_mission(
-        len(result.mission.items), on_item, until_disarmed=request.end != "loiter",
-        timeout_s=3.0 * result.duration_s + 120.0)
+    flight = await vehicle.follow_mission(
+        result.mission.items, on_item, until_landed=request.end != "loiter",
+        timeout_s=request.timeout_s + 3.0 * result.duration_s + 120.0, on_wait=on_wait)
     result.flight = flight
     result.flight_energy_j = flight_energy_j(flight, profile)
     progress(Step("flight", f"mission done in {flight.duration_s:.0f} s"))
 
 
+def cruise_speed_mps(flight: mavlink.FlightReport) -> float:
+    """The speed the vehicle cruised at: the 90th percentile of its ground speed in the
+    air (0 for a flight without a track).
+
+    A percentile rather than the maximum, so an overshoot or a gust is not
+    taken for the cruise; on a mission with a few long legs most airborne
+    samples are at cruise.
+    """
+    speeds = [p.ground_speed_mps for p in flight.track if p.alt_rel_m > 1.0]
+    return float(np.percentile(speeds, 90)) if speeds else 0.0
+
+
 def flight_energy_j(flight: mavlink.FlightReport, profile: DroneProfile) -> float | None:
     """The energy the battery reports spent during a flight, in joules (None if unreported).
 
-    From charge drawn (Ah) times the mean voltage where the vehicle reports
-    both, otherwise from the fall in remaining charge times the capacity.
+    From the energy drawn (BATTERY_STATUS.energy_consumed) where the vehicle
+    reports it, else the charge drawn (Ah) times the mean voltage, else the
+    fall in remaining charge times the capacity.
     """
     a, b = flight.battery_start, flight.battery_end
+    if None not in (a.consumed_j, b.consumed_j):
+        return b.consumed_j - a.consumed_j
     if None not in (a.consumed_ah, b.consumed_ah, a.voltage_v, b.voltage_v):
         return (b.consumed_ah - a.consumed_ah) * 0.5 * (a.voltage_v + b.voltage_v) * 3600.0
     if None not in (a.remaining_fraction, b.remaining_fraction):
@@ -594,6 +657,6 @@ def run(request: UploadRequest, progress: Progress = _noop) -> UploadResult:
 __all__ = [
     "UploadRequest", "UploadResult", "Prepared", "Step", "Progress", "prepare", "deliver",
     "upload", "run",
-    "output_paths", "start_from_vehicle", "flown_path_m", "flight_energy_j",
-    "ON_GROUND_BELOW_M", "DEFAULT_OUT_DIR",
+    "output_paths", "height_m", "start_from_vehicle", "flown_path_m", "flight_energy_j", "cruise_speed_mps",
+    "DEFAULT_OUT_DIR",
 ]

@@ -21,12 +21,27 @@ Fixtures (use them from any test module):
 ``mavsdk_system``
     ``async with mavsdk_system(port) as system:`` a MAVSDK 4.x `System` connected
     to the mock listening on ``port`` (fails the test if none appears in 10 s).
+
+``descendants``
+    ``descendants(pid) -> dict[(pid, start_ticks), (state, command line)]``: every
+    process below ``pid`` now, read from /proc (Linux; the test is skipped elsewhere).
+``no_stray_processes``
+    Module scope (``pytestmark = pytest.mark.usefixtures("no_stray_processes")``):
+    makes this pytest process the child subreaper, so that a process orphaned by
+    anything the module starts (a killed daemon's planning worker, say) is adopted
+    here instead of by init, and fails the module if any such process is still
+    alive at its end (the survivors are killed, then listed).
 """
 
 import contextlib
+import ctypes
+import os
+import signal
 import subprocess
 import sys
+import time
 from collections.abc import AsyncIterator, Callable, Iterator
+from pathlib import Path
 
 import pytest
 
@@ -96,3 +111,90 @@ def mavsdk_system() -> Callable[[int], contextlib.AbstractAsyncContextManager]:
             yield system
 
     return connect
+
+
+# ---------------------------------------------------------------- processes left behind
+
+_PR_SET_CHILD_SUBREAPER, _PR_GET_CHILD_SUBREAPER = 36, 37  # <linux/prctl.h>
+
+
+def _processes() -> dict[int, tuple[int, int, str, str]]:
+    """pid -> (parent pid, start time in clock ticks, state letter, command line)."""
+    table = {}
+    for entry in os.scandir("/proc"):
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = Path(entry.path, "stat").read_text()
+            command = Path(entry.path, "cmdline").read_bytes()
+        except OSError:  # ended while we looked
+            continue
+        # "pid (comm) state ppid ... starttime(22) ...": comm may hold spaces and parentheses
+        fields = stat[stat.rindex(")") + 2:].split()
+        table[int(entry.name)] = (int(fields[1]), int(fields[19]), fields[0],
+                                  command.replace(b"\0", b" ").decode(errors="replace").strip())
+    return table
+
+
+def _descendants(root: int) -> dict[tuple[int, int], tuple[str, str]]:
+    table = _processes()
+    below, todo = {}, [root]
+    while todo:
+        parent = todo.pop()
+        for pid, (ppid, started, state, command) in table.items():
+            if ppid == parent:
+                below[(pid, started)] = (state, command)
+                todo.append(pid)
+    return below
+
+
+@pytest.fixture
+def descendants() -> Callable[[int], dict[tuple[int, int], tuple[str, str]]]:
+    if not sys.platform.startswith("linux"):
+        pytest.skip("reads the process tree from Linux's /proc")
+    return _descendants
+
+
+def _reap(pids) -> None:
+    """Collect the exit status of those of `pids` that are finished children of ours."""
+    for pid in pids:
+        try:
+            os.waitpid(pid, os.WNOHANG)
+        except ChildProcessError:
+            pass
+
+
+@pytest.fixture(scope="module")
+def no_stray_processes() -> Iterator[None]:
+    if not sys.platform.startswith("linux"):
+        yield
+        return
+    libc = ctypes.CDLL(None, use_errno=True)
+    was = ctypes.c_int(0)
+    libc.prctl(_PR_GET_CHILD_SUBREAPER, ctypes.byref(was), 0, 0, 0)
+    if libc.prctl(_PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0) != 0:
+        pytest.fail(f"prctl(PR_SET_CHILD_SUBREAPER) failed: {os.strerror(ctypes.get_errno())}")
+    before = set(_descendants(os.getpid()))
+    try:
+        yield
+        deadline = time.monotonic() + 10.0  # a daemon's resource tracker ends just after it
+        while True:
+            found = {key: value for key, value in _descendants(os.getpid()).items()
+                     if key not in before}
+            _reap(pid for (pid, _), (state, _) in found.items() if state == "Z")
+            alive = {key: value for key, value in found.items() if value[0] != "Z"}
+            if not alive or time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
+        if alive:
+            for pid, _ in alive:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
+            time.sleep(0.5)
+            _reap(pid for pid, _ in alive)
+            listing = "\n".join(f"  pid {pid}: {command[:160]}"
+                                 for (pid, _), (_, command) in sorted(alive.items()))
+            pytest.fail(f"{len(alive)} process(es) started by this module outlived its tests "
+                        f"(killed now):\n{listing}", pytrace=False)
+    finally:
+        libc.prctl(_PR_SET_CHILD_SUBREAPER, was.value, 0, 0, 0)

@@ -36,6 +36,10 @@ WIND_MPS = (3.0, -1.0)  # the flight fixture's daemon plans in this wind
 IN_BUILDING_M = [60.0, 60.0, 11.0]
 OFF_MAP_M = [500.0, 60.0, 11.0]
 
+# Every daemon here runs a planning worker: none of them, nor anything else these tests
+# start, may outlive the module (a SIGKILLed daemon's worker used to, for good).
+pytestmark = pytest.mark.usefixtures("no_stray_processes")
+
 
 def _free_tcp_port() -> int:
     with socket.socket() as probe:
@@ -115,6 +119,18 @@ def _link_up(status: dict) -> bool:
 def _alt_rel_m(status: dict) -> float:
     position = status["vehicle"]["position"]
     return -1.0 if position is None else position["alt_rel"]
+
+
+def _loitering_at_the_end_of(mission_id: str):
+    """A status predicate: the vehicle holds on the last item of `mission_id` (an
+    unlimited loiter at its goal), above 5 m, and stays there until told otherwise."""
+    def predicate(status: dict) -> bool:
+        mission = status["mission"] or {}
+        progress = mission.get("progress")
+        return (mission.get("id") == mission_id and progress is not None
+                and progress["total"] > 0 and progress["current"] == progress["total"] - 1
+                and _alt_rel_m(status) > 5.0)
+    return predicate
 
 
 # ---------------------------------------------------------------- schema, OpenAPI, options
@@ -303,9 +319,14 @@ def test_the_link_goes_down_and_comes_back_without_a_restart(flight):
 
 def test_a_new_goal_while_flying_replans_from_where_the_vehicle_is(flight):
     running, mocks, _ = flight
-    code, first = running.post("/v1/goals", json={"goal": GOAL_M, "start_mission": True})
+    # The way to GOAL_M cruises at 3 m (take-off overshoots to ~5 m) and climbs to 11 m
+    # only on its last leg, just before landing: "above 5 m" is a moment there, not a
+    # state, and a replan a poll later starts at 3 m. Ending with a loiter at the goal
+    # holds the vehicle at 11 m until the new mission, at any mock speed.
+    code, first = running.post("/v1/goals", json={"goal": GOAL_M, "end": "loiter",
+                                                  "start_mission": True})
     assert code == 200 and first["started"], first
-    running.wait_for(lambda s: _alt_rel_m(s) > 5.0, "the climb")
+    running.wait_for(_loitering_at_the_end_of(first["mission_id"]), "the loiter at the goal")
     second_goal = [20.0, 100.0, 15.0]
     code, second = running.post("/v1/goals", json={"goal": second_goal, "end": "land"})
     assert code == 200 and second["started"], second  # flown at once: no separate start
@@ -357,6 +378,25 @@ def test_killed_mid_flight_the_daemon_recovers_and_the_vehicle_mission_matches(t
                             "the recovered daemon to see the flight end", timeout_s=90)
         finally:
             second.stop()
+
+
+def test_a_daemon_killed_with_sigkill_leaves_no_process_behind(tmp_path, descendants):
+    _city(tmp_path / "city.npz")
+    running = Daemon(tmp_path, f"udpin://127.0.0.1:{free_udp_port()}")
+    try:
+        running.wait_for(lambda s: True, "the API")  # it answers once its worker is up
+        below = descendants(running.proc.pid)
+        assert any("multiprocessing" in command for _, command in below.values()), below
+    finally:
+        running.stop(signal.SIGKILL)
+    deadline = time.monotonic() + 10.0
+    while True:
+        now = descendants(1)  # wherever they went: init, or the subreaper above them
+        alive = {key: value for key, value in now.items() if key in below and value[0] != "Z"}
+        if not alive or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
+    assert not alive, f"the killed daemon's processes live on: {alive}"
 
 
 TOKEN = "s3cret-token-0123456789"

@@ -58,3 +58,8 @@ def run(main: Callable[[Sequence[str] | None], int], argv: Sequence[str] | None 
 
 __all__ = ["ArgumentParser", "parse_triple", "parse_floats", "parse_speed", "run",
            "InputError"]
+
+
+#: --profile's help, the same in every program.
+PROFILE_HELP = ("drone profile TOML, or a shipped one by name: iris (default), "
+                "arducopter-sitl (ArduPilot SITL's default quad)")

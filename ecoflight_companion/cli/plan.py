@@ -20,6 +20,7 @@ from pathlib import Path
 
 from ecoflight_companion import energy, maps
 from ecoflight_companion.cli.common import (
+    PROFILE_HELP,
     ArgumentParser,
     parse_floats,
     parse_speed,
@@ -56,7 +57,7 @@ def build_parser() -> ArgumentParser:
                        help="run every algorithm and print one table")
     add("--model", default="rotorcraft", choices=tuple(energy.MODELS),
         help="energy model (default rotorcraft)")
-    add("--profile", metavar="FILE", help="drone profile TOML (default: the shipped Iris)")
+    add("--profile", metavar="FILE|NAME", help=PROFILE_HELP)
     add("--wind", default="0,0", metavar="E,N", help="wind (east, north) in m/s, blowing to")
     add("--speed", default="auto", metavar="auto|M",
         help="cruise speed in m/s, or auto to choose it with the path (default)")

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 
 from ecoflight_companion import pipeline
 from ecoflight_companion.cli.common import (
+    PROFILE_HELP,
     ArgumentParser,
     parse_floats,
     parse_speed,
@@ -48,7 +49,7 @@ def build_parser() -> ArgumentParser:
         help=f"MAVSDK connection URL (default {DEFAULT_URL}; e.g. tcpout://127.0.0.1:5760, "
         "serial:///dev/ttyAMA0:921600)")
     add("--start", metavar="X,Y,Z", help="start in ENU metres (default: the vehicle's position)")
-    add("--profile", metavar="FILE", help="drone profile TOML (default: the shipped Iris)")
+    add("--profile", metavar="FILE|NAME", help=PROFILE_HELP)
     add("--speed", default="auto", metavar="auto|M",
         help="cruise speed in m/s, or auto for the energy-best speed (default)")
     add("--wind", default="0,0", metavar="E,N", help="wind (east, north) in m/s, blowing to")
@@ -122,6 +123,7 @@ def format_summary(summary: dict) -> str:
         f"  energy     {summary['energy_wh']:.2f} Wh ({battery})",
         f"  distance   {summary['distance_m']:.0f} m, {summary['duration_s']:.0f} s "
         f"at {summary['cruise_speed_mps']:.1f} m/s, {summary['waypoints']} waypoints",
+        *_limits_lines(summary["vehicle_limits"]),
         f"  timing     planning {summary['planning_ms']:.0f} ms, connect "
         f"{summary['connect_ms']:.0f} ms, upload {summary['upload_ms']:.0f} ms",
         f"  files      {summary['plan_file']}, {summary['waypoints_file']}",
@@ -133,9 +135,19 @@ def format_summary(summary: dict) -> str:
         energy = ("not reported" if flight["energy_j"] is None
                   else f"{flight['energy_j'] / 3600:.2f} Wh")
         lines.append(f"  flight     {len(flight['items_reached'])} items reached in "
-                     f"{flight['duration_s']:.0f} s, battery used {energy}")
+                     f"{flight['duration_s']:.0f} s, cruised at "
+                     f"{flight['cruise_speed_mps']:.1f} m/s, battery used {energy}")
     lines += [f"  warning    {warning}" for warning in summary["warnings"]]
     return "\n".join(lines)
+
+
+def _limits_lines(limits: dict | None) -> list[str]:
+    """Which vehicle limits the plan kept within, and where each came from."""
+    if limits is None:
+        return []
+    return [f"  limits     speed {limits['max_speed_mps']:.1f} m/s ({limits['speed_limited_by']}), "
+            f"climb {limits['max_climb_mps']:.1f} m/s ({limits['climb_limited_by']}), "
+            f"descent {limits['max_descent_mps']:.1f} m/s ({limits['descent_limited_by']})"]
 
 
 def _main(argv: Sequence[str] | None) -> int:
