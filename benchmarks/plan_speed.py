@@ -1,21 +1,44 @@
-"""How fast the planner is: median A* time, expansions per second, peak memory, compile time.
+"""How fast the planner is: median A* time, expansions, cost against a reference, peak memory.
 
-    .venv/bin/python benchmarks/plan_speed.py            # 400x400x60 at 30/50/75 %, 1000x1000x120
+    .venv/bin/python benchmarks/plan_speed.py            # random cities, then the real maps
     .venv/bin/python benchmarks/plan_speed.py --quick    # the 400 cities only
+    .venv/bin/python benchmarks/plan_speed.py --baseline /tmp/astar_old.py   # side by side
 
-Each city runs in its own process so that its peak RSS is its own. Start and
-goal are the lowest free voxels near opposite corners (the 1000 city:
-corner to corner); the core search runs at the max-range speed of the default
-rotorcraft model, and the full `plan()` (speed "auto", simplification,
-baselines not included) is timed apart. Expansions per second are given by
-wall time and by the process's CPU time (the fairer figure on a shared
-machine). The one-off numba compile is measured in a process with an empty
-cache. Quote medians.
+The maps: random cities (`maps.random_city`, seed 7) of 400 x 400 x 60 and
+1000 x 1000 x 120 at 30/50/75 %; the bundled downtown `missions/city.npz`
+(600 x 600 x 120 at 1 m); and the Malmö Möllevången OSM extract of
+tests/data (ODbL, see tests/data/README.md) imported at 1 m, 1449 x 1808 x 120
+(needs the `geo` extra; skipped without it). Each map and each variant runs in
+its own process so that its peak RSS is its own. On the random cities start
+and goal are the lowest free voxels near opposite corners (the 1000 city:
+corner to corner); on the real maps the free voxels nearest (5, 5, 10 m) and
+the far corner at 30 m, and from the north-west corner at 12 m to the
+south-east at 40 m. The core search runs at the max-range speed of the
+default rotorcraft model, and the full `plan()` (speed "auto",
+simplification, baselines not included) is timed apart. The variants:
+
+- ``new``: `planning.astar.lattice_search`, the core in the tree;
+- ``ref``: the reference of issue 16, written here independently of the core:
+  a textbook A* (binary heap with lazy deletion, dense voxel index, the move
+  rule spelled out) with the same LP heuristic in float64 (`heuristic_vertices`),
+  breaking ties towards larger g. f is compared after quantising it to
+  REF_TIE_TOLERANCE of h(start), since float f along an optimal plateau is
+  not exactly constant; so this reference may be a hair off optimal, and its
+  cost is the one "cost vs ref" is measured against;
+- ``old`` (with ``--baseline FILE``): a copy of an earlier astar.py, loaded
+  from FILE, for before/after figures in one run (its `plan()` time patches
+  `problem.lattice_search`).
+
+Expansions per second are given by wall time and by the process's CPU time
+(the fairer figure on a shared machine). The one-off numba compile is
+measured in a process with an empty cache. Quote medians.
 """
 
 from __future__ import annotations
 
 import argparse
+import heapq
+import importlib.util
 import json
 import os
 import resource
@@ -26,8 +49,16 @@ import tempfile
 import time
 
 import numpy as np
+from numba import njit
 
-CASES = [(400, 400, 60, 0.30), (400, 400, 60, 0.50), (400, 400, 60, 0.75), (1000, 1000, 120, 0.50)]
+CASES = [(400, 400, 60, 0.30), (400, 400, 60, 0.50), (400, 400, 60, 0.75),
+         (1000, 1000, 120, 0.30), (1000, 1000, 120, 0.50), (1000, 1000, 120, 0.75),
+         "city", "malmo"]
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+#: The reference's f quantum, relative to h(start): far above the float noise of f and the
+#: 1e-9 shrink of the heuristic, far below any real difference in cost.
+REF_TIE_TOLERANCE = 1e-8
 
 
 def corner_pairs(occ, count: int, seed: int):
@@ -47,39 +78,210 @@ def corner_pairs(occ, count: int, seed: int):
     return pairs
 
 
-def run_case(nx: int, ny: int, nz: int, density: float, repeats: int) -> dict:
+# ----------------------------------------------------------------- the reference A*
+
+
+@njit(cache=True)
+def _ref_h(dx, dy, dz, vertices):
+    best = 0.0
+    for i in range(vertices.shape[0]):
+        best = max(best, dx * vertices[i, 0] + dy * vertices[i, 1] + dz * vertices[i, 2])
+    return best
+
+
+@njit(cache=True)
+def _ref_free(min_free, max_free, nz, x, y, z):
+    ny, nx = min_free.shape
+    if x < 0 or y < 0 or z < 0 or x >= nx or y >= ny or z >= nz:
+        return False
+    return min_free[y, x] <= z <= max_free[y, x]
+
+
+@njit(cache=True)
+def _ref_search(min_free, max_free, nz, table, moves, vertices, start, goal, g, state, quantum):
+    """Textbook A*, ties towards larger g: heap of (round(f / quantum), -g, node), lazy deletion.
+
+    state: 0 unseen, 1 open, 2 closed; parents are not kept (the cost is g at the goal).
+    Returns (cost or inf, expansions).
+    """
+    ny, nx = min_free.shape
+    layered = table.shape[0] > 1
+
+    def index(x, y, z):
+        return (z * ny + y) * nx + x
+
+    s = index(start[0], start[1], start[2])
+    t = index(goal[0], goal[1], goal[2])
+    g[s] = 0.0
+    state[s] = 1
+    h0 = _ref_h(goal[0] - start[0], goal[1] - start[1], goal[2] - start[2], vertices)
+    heap = [(np.int64(np.rint(h0 / quantum)), -0.0, np.int64(s))]
+    expansions = 0
+    while len(heap) > 0:
+        _, neg_g, node = heapq.heappop(heap)
+        if state[node] == 2 or -neg_g != g[node]:
+            continue  # stale entry
+        state[node] = 2
+        expansions += 1
+        if node == t:
+            return g[node], expansions
+        x = node % nx
+        y = (node // nx) % ny
+        z = node // (nx * ny)
+        for k in range(26):
+            dx, dy, dz = moves[k, 0], moves[k, 1], moves[k, 2]
+            legal = True  # every voxel of {x, x+dx} x {y, y+dy} x {z, z+dz} free
+            for a in range(2):
+                for b in range(2):
+                    for c in range(2):
+                        if not _ref_free(min_free, max_free, nz, x + a * dx, y + b * dy,
+                                         z + c * dz):
+                            legal = False
+            if not legal:
+                continue
+            n = index(x + dx, y + dy, z + dz)
+            if state[n] == 2:
+                continue
+            ng = g[node] + table[z if layered else 0, k]
+            if state[n] == 1 and ng >= g[n]:
+                continue
+            g[n] = ng
+            state[n] = 1
+            f = ng + _ref_h(goal[0] - x - dx, goal[1] - y - dy, goal[2] - z - dz, vertices)
+            heapq.heappush(heap, (np.int64(np.rint(f / quantum)), -ng, np.int64(n)))
+    return np.inf, expansions
+
+
+def reference_search(occ, start, goal, table):
+    """(cost, expansions) of the reference A* (see the module docstring)."""
+    from ecoflight_companion.lattice import MOVES
+    from ecoflight_companion.planning.astar import _fresh_pages, heuristic_vertices
+
+    table = np.ascontiguousarray(np.asarray(table, dtype=np.float64).reshape(-1, 26))
+    vertices = heuristic_vertices(table)
+    h0 = float(max(0.0, (vertices @ (np.subtract(goal, start))).max()))
+    quantum = max(h0, float(table.min())) * REF_TIE_TOLERANCE
+    count = occ.nx * occ.ny * occ.nz
+    g = _fresh_pages(count, np.float64)
+    state = _fresh_pages(count, np.uint8)
+    return _ref_search(occ.min_free_iz, occ.max_free_iz, occ.nz, table, MOVES.astype(np.int64),
+                       vertices, np.asarray(start, np.int64), np.asarray(goal, np.int64), g,
+                       state, quantum)
+
+
+# ----------------------------------------------------------------- one case, one variant
+
+
+def _load_baseline(path: str):
+    name = os.path.splitext(os.path.basename(path))[0]  # numba's cache knows it by this name
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def real_map(name: str):
+    """(map, label, [(start, goal) cells]) of a real map, or None if it cannot be loaded."""
+    from ecoflight_companion import maps
+
+    if name == "city":
+        city = maps.load(os.path.join(REPO, "missions", "city.npz"))
+        label = "missions/city.npz"
+    else:
+        try:
+            from ecoflight_companion import geoimport
+            data = geoimport.read_geojson(
+                os.path.join(REPO, "tests", "data", "malmo_mollan_buildings.geojson"))
+            city, _ = geoimport.geojson_to_map(data, name="malmo")
+        except Exception:  # noqa: BLE001 - no geo extra: skip the map
+            return None
+        label = "Malmö Möllevången OSM"
+    occ = maps.occupancy(city)
+
+    def free_near(x: int, y: int, z_m: float):
+        iz = int(z_m / city.vertical_resolution)
+        for r in range(100):
+            for dy in range(-r, r + 1):
+                for dx in range(-r, r + 1):
+                    ix, iy = x + dx, y + dy
+                    if 0 <= ix < occ.nx and 0 <= iy < occ.ny and occ.is_free(ix, iy, iz):
+                        return (ix, iy, iz)
+        raise RuntimeError("no free voxel near the corner")
+
+    pairs = [(free_near(5, 5, 10), free_near(occ.nx - 9, occ.ny - 8, 30)),
+             (free_near(5, occ.ny - 8, 12), free_near(occ.nx - 9, 5, 40))]
+    return city, occ, f"{label} {occ.nx}x{occ.ny}x{occ.nz}", pairs
+
+
+def run_case(case, repeats: int, variant: str, baseline: str | None) -> dict | None:
     from ecoflight_companion import energy, maps
-    from ecoflight_companion.planning import plan
+    from ecoflight_companion.planning import plan, problem
     from ecoflight_companion.planning.astar import lattice_search
 
-    city = maps.random_city(nx, ny, nz, density, seed=7)
-    occ = maps.occupancy(city)
+    if variant == "old":
+        lattice_search = _load_baseline(baseline).lattice_search
+        problem.lattice_search = lattice_search  # plan() then runs the old core too
+    if isinstance(case, str):
+        loaded = real_map(case)
+        if loaded is None:
+            return None
+        city, occ, label, pairs = loaded
+        pairs = pairs * repeats  # each route again: the median of its repeats
+    else:
+        nx, ny, nz, density = case
+        city = maps.random_city(nx, ny, nz, density, seed=7)
+        occ = maps.occupancy(city)
+        label = f"{nx}x{ny}x{nz} @ {density:.0%} (measured {maps.density(city):.0%})"
+        pairs = corner_pairs(occ, repeats * 3, seed=1)
+    nz = occ.nz
     model = energy.energy_model()
     table = model.edge_cost_table(city.resolution, city.vertical_resolution,
                                   energy.best_cruise_speed_mps(model))
     lattice_search(occ, (0, 0, nz - 1), (1, 1, nz - 1), table)  # load the compiled core
-    searches, plans = [], []
-    for start, goal in corner_pairs(occ, repeats * 3, seed=1):
+    if variant != "ref":  # and everything plan() compiles (waypoints, energy), on a small map
+        block = np.zeros((12, 12), np.float32)
+        block[4:8, 4:8] = 6.0
+        plan(maps.ObstacleMap(block, 1.0, ceiling_agl=12.0), (1.5, 1.5, 3.5), (10.5, 10.5, 3.5),
+             model)
+    if variant == "ref":
+        reference_search(occ, (0, 0, nz - 1), (1, 1, nz - 1), table)
+    searches, plans, same = [], [], True
+    wanted = len(pairs) if isinstance(case, str) else repeats
+    plan_count = 2 if isinstance(case, str) else max(1, repeats // 2)  # real maps: each route
+    for start, goal in pairs:
         t0, c0 = time.perf_counter(), time.process_time()
-        found = lattice_search(occ, start, goal, table)
+        if variant == "ref":
+            cost, expansions = reference_search(occ, start, goal, table)
+            found = np.isfinite(cost)
+        else:
+            result = lattice_search(occ, start, goal, table)
+            cost, expansions, found = result.cost, result.expansions, result.found
         seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
-        if not found.found:
+        if not found:
             continue  # dense cities have pockets; take another pair
-        searches.append((seconds, cpu, found.expansions))
-        if len(plans) < max(1, repeats // 2):
+        if variant != "ref" and len(searches) == 0:  # the same search again: the same path?
+            again = lattice_search(occ, start, goal, table)
+            same = bool(np.array_equal(again.cells, result.cells)) and again.cost == cost
+        searches.append((seconds, cpu, int(expansions), float(cost)))
+        if variant != "ref" and len(plans) < plan_count:
             t0 = time.perf_counter()
             plan(city, maps.cell_to_enu(city, *start), maps.cell_to_enu(city, *goal), model)
             plans.append(time.perf_counter() - t0)
-        if len(searches) == repeats:
+        if len(searches) == wanted:
             break
     return {
-        "city": f"{nx}x{ny}x{nz} @ {density:.0%} (measured {maps.density(city):.0%})",
+        "city": label,
+        "variant": variant,
         "searches": len(searches),
-        "median_search_s": statistics.median(s for s, _, _ in searches),
-        "median_expansions": statistics.median(e for _, _, e in searches),
-        "median_mexp_per_s": statistics.median(e / s / 1e6 for s, _, e in searches),
-        "median_mexp_per_cpu_s": statistics.median(e / c / 1e6 for _, c, e in searches),
-        "median_plan_auto_s": statistics.median(plans),
+        "expansions": [e for _, _, e, _ in searches],
+        "costs": [c for _, _, _, c in searches],
+        "median_search_s": statistics.median(s for s, _, _, _ in searches),
+        "median_expansions": statistics.median(e for _, _, e, _ in searches),
+        "median_mexp_per_s": statistics.median(e / s / 1e6 for s, _, e, _ in searches),
+        "median_mexp_per_cpu_s": statistics.median(e / c / 1e6 for _, c, e, _ in searches),
+        "median_plan_auto_s": statistics.median(plans) if plans else float("nan"),
+        "same_path_twice": same,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
 
@@ -114,28 +316,61 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="only the 400 x 400 x 60 cities")
     parser.add_argument("--repeats", type=int, default=5, help="searches per city (median)")
+    parser.add_argument("--baseline", metavar="ASTAR_PY",
+                        help="a copy of an earlier planning/astar.py to run side by side")
+    parser.add_argument("--no-reference", action="store_true",
+                        help="skip the reference A* (ties towards larger g)")
+    parser.add_argument("--no-compile", action="store_true", help="skip the compile timing")
+    parser.add_argument("--json", metavar="FILE", help="also write every record to FILE")
     parser.add_argument("--case", help=argparse.SUPPRESS)  # internal: run one case, print JSON
+    parser.add_argument("--variant", default="new", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.case:
-        nx, ny, nz, density = json.loads(args.case)
-        print(json.dumps(run_case(nx, ny, nz, density, args.repeats)))
+        print(json.dumps(run_case(json.loads(args.case), args.repeats, args.variant,
+                                  args.baseline)))
         return
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
-    for name, seconds in compile_seconds().items():
-        print(f"{name:<26}{seconds:8.2f}")
-    print(f"{'city':<36}{'n':>3}{'search s':>10}{'expansions':>12}{'M exp/s':>9}"
-          f"{'(CPU)':>7}{'plan auto s':>12}{'peak RSS MB':>12}")
+    if not args.no_compile:
+        for name, seconds in compile_seconds().items():
+            print(f"{name:<26}{seconds:8.2f}")
+    variants = (["old"] if args.baseline else []) + ["new"] + ([] if args.no_reference else ["ref"])
+    print(f"{'city':<36}{'variant':>8}{'n':>3}{'search s':>10}{'expansions':>12}{'M exp/s':>9}"
+          f"{'(CPU)':>7}{'plan auto s':>12}{'peak RSS MB':>12}{'cost vs ref':>12}"
+          f"{'exp/ref max':>12}{'repeat':>7}")
+    records = []
     for case in CASES[:3] if args.quick else CASES:
-        repeats = args.repeats if case[0] < 1000 else max(1, args.repeats // 2)
-        done = subprocess.run(
-            [sys.executable, __file__, "--case", json.dumps(case), "--repeats", str(repeats)],
-            capture_output=True, text=True, check=True,
-        )
-        r = json.loads(done.stdout)
-        print(f"{r['city']:<36}{r['searches']:>3}{r['median_search_s']:>10.2f}"
-              f"{r['median_expansions']:>12.0f}{r['median_mexp_per_s']:>9.2f}"
-              f"{r['median_mexp_per_cpu_s']:>7.2f}"
-              f"{r['median_plan_auto_s']:>12.2f}{r['peak_rss_mb']:>12.0f}")
+        small = isinstance(case, str) or case[0] < 1000
+        repeats = args.repeats if small else max(1, args.repeats // 2)
+        if isinstance(case, str):
+            repeats = max(1, args.repeats // 2)  # two routes, each this many times
+        rows = {}
+        for variant in variants:
+            command = [sys.executable, __file__, "--case", json.dumps(case), "--repeats",
+                       str(repeats), "--variant", variant]
+            if args.baseline:
+                command += ["--baseline", args.baseline]
+            done = subprocess.run(command, capture_output=True, text=True, check=True)
+            rows[variant] = json.loads(done.stdout)
+        if any(r is None for r in rows.values()):
+            print(f"{case}: skipped (cannot load the map)")
+            continue
+        ref = rows.get("ref")
+        for variant, r in rows.items():
+            records.append(r)
+            if ref and ref["searches"] == r["searches"]:
+                gap = max(abs(c - rc) / rc for c, rc in zip(r["costs"], ref["costs"]))
+                ratio = max(e / re for e, re in zip(r["expansions"], ref["expansions"]))
+                vs_ref, exp_ref = f"{gap:12.1e}", f"{ratio:12.3f}"
+            else:
+                vs_ref = exp_ref = f"{'-':>12}"
+            repeat = "-" if variant == "ref" else ("same" if r["same_path_twice"] else "DIFF")
+            print(f"{r['city']:<36.36}{variant:>8}{r['searches']:>3}{r['median_search_s']:>10.3f}"
+                  f"{r['median_expansions']:>12.0f}{r['median_mexp_per_s']:>9.2f}"
+                  f"{r['median_mexp_per_cpu_s']:>7.2f}{r['median_plan_auto_s']:>12.2f}"
+                  f"{r['peak_rss_mb']:>12.0f}{vs_ref}{exp_ref}{repeat:>7}", flush=True)
+    if args.json:
+        with open(args.json, "w") as out:
+            json.dump(records, out, indent=1)
 
 
 if __name__ == "__main__":

@@ -63,8 +63,10 @@ from ecoflight_companion.errors import (
     MissionError,
     NoPathError,
 )
+from ecoflight_companion.flight_model import mission_flight
 from ecoflight_companion.mission import mav
 from ecoflight_companion.missionfiles import plan_text
+from ecoflight_companion.vehicle_limits import VehicleLimits, profile_limits
 
 DEFAULT_LISTEN = "127.0.0.1:8750"
 LOW_BATTERY_ACTIONS = ("rtl", "warn")
@@ -213,6 +215,9 @@ class Service:
         self._starting: set[str] = set()  # started here, not yet seen flying
         # Started missions the vehicle has flown in the air: the furthest item it reported.
         self._airborne: dict[str, int] = {}
+        # Missions flying when an earlier daemon stopped: this one may never see them in
+        # the air, only landed at their end.
+        self._resumed = {r.id for r in self.records.values() if r.status == "started"}
         self._pool: ProcessPoolExecutor | None = None
         self._tasks: list[asyncio.Task] = []
 
@@ -297,6 +302,7 @@ class Service:
         self.link_status.update(up=True, flavour=vehicle.flavour, last_error=None,
                                 connects=self.link_status["connects"] + 1)
         _log.info("link up: %s autopilot at %s", vehicle.flavour, self.config.url)
+        await self._repair_interrupted(vehicle)
         await self._check_vehicle_mission(vehicle)
         silent = 0
         while silent < LOST_AFTER_FAILURES:
@@ -318,6 +324,17 @@ class Service:
             await asyncio.sleep(POLL_S)
         self.link_status["drops"] += 1
         self._alert(f"the link to {self.config.url} went silent; reconnecting.")
+
+    async def _repair_interrupted(self, vehicle: mavlink.Link) -> None:
+        """An upload of ours cut short (the daemon killed mid-transfer): leave the vehicle
+        with a known mission, before anything else reads it."""
+        try:
+            said = await pipeline.repair_interrupted(vehicle, self.state.missions_dir,
+                                                     timeout_s=self.config.timeout_s)
+        except EcoFlightError as error:
+            said = [str(error)]
+        for sentence in said:
+            self._alert(sentence)
 
     async def _check_vehicle_mission(self, vehicle: mavlink.Link) -> None:
         """After (re)connecting: does the vehicle still hold the mission we last gave it?"""
@@ -439,7 +456,7 @@ class Service:
 
         try:
             result = await pipeline.deliver(vehicle, prepared, state, self.profile, upload,
-                                            on_step, timings_s=timings_s)
+                                            on_step, timings_s=timings_s, defer_signals=False)
         except EcoFlightError as error:
             self._set_mission(record, "failed", str(error))
             raise
@@ -526,13 +543,13 @@ class Service:
                 return  # the vehicle still reports the previous mission's end
             self._starting.discard(record.id)
         flight = self.flight
-        if flight is not None and flight.landed is False:
+        if flight is not None and not flight.on_ground:
             self._airborne[record.id] = max(current, self._airborne.get(record.id, 0))
         # ArduPilot's current item does not stay put once it has disarmed on the ground:
         # the furthest item it reported in the air is what it flew to.
         furthest = self._airborne.get(record.id, current)
-        down = (flight is not None and record.id in self._airborne and flight.landed
-                and not flight.armed)
+        down = (flight is not None and flight.on_ground and not flight.armed
+                and (record.id in self._airborne or record.id in self._resumed))
         if total > 0 and (current >= total or (down and furthest >= total - 1)):
             self._set_mission(record, "completed")
             return
@@ -558,7 +575,13 @@ class Service:
         if len(path_m) < 2:
             return None
         speed = record.summary.get("cruise_speed_mps") or self.profile.max_speed_mps
-        energy_j = self.model.path_energy_j(path_m, speed, self.config.wind_mps)
+        known = record.summary.get("vehicle_limits")
+        limits = profile_limits(self.profile) if not known else VehicleLimits(**known)
+        lands = record.mission_items()[-1].command == mav.MAV_CMD_NAV_LAND
+        # As the vehicle will fly it (flight_model): the legs, then the landing if any.
+        energy_j = mission_flight(path_m[:-1] if lands else path_m, speed, limits, self.model,
+                                  self.config.wind_mps,
+                                  land_to_z_m=float(path_m[-1][2]) if lands else None).energy_j
         try:
             battery_check(energy_j, self.profile, charge_fraction=min(max(charge, 0.0), 1.0),
                           reserve_pct=self.config.reserve_pct)
@@ -700,6 +723,8 @@ def read_token(path: str) -> str:
 
 
 def build_parser() -> ArgumentParser:
+    from ecoflight_companion.cli.common import TIMEOUT_RANGE_S
+
     parser = ArgumentParser(
         prog="ecoflight-daemon",
         description="Serve least-energy missions for the vehicle on this companion computer: "
@@ -720,14 +745,16 @@ def build_parser() -> ArgumentParser:
     add("--token-file", metavar="FILE",
         help="file holding the bearer token every request must carry")
     add("--reserve", type=float, default=20.0, metavar="PCT",
-        help="battery reserve in %% of capacity (default 20)")
+        help="battery reserve in %% of capacity, 0 to below 100 (default 20)")
     add("--on-low-battery", choices=LOW_BATTERY_ACTIONS, default="rtl",
         help="when the rest of a flight no longer fits the battery and no replan does: "
              "rtl (command return to launch, default) or warn (status and log only)")
     add("--wind", default="0,0", metavar="E,N",
-        help="wind (east, north) in m/s, blowing to; planned with (default 0,0)")
+        help="wind (east, north) in m/s, blowing to, below the profile's top speed; planned "
+             "with (default 0,0)")
     add("--timeout", type=float, default=10.0, metavar="S",
-        help="seconds to wait for the autopilot and for each answer (default 10)")
+        help="seconds to wait for the autopilot and for each answer, "
+             f"{TIMEOUT_RANGE_S[0]:g} to {TIMEOUT_RANGE_S[1]:g} (default 10)")
     add("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return parser
 
@@ -765,16 +792,20 @@ def _main(argv: Sequence[str] | None) -> int:
     if token is None and not is_loopback(host):
         raise InputError(f"refusing to listen on {host}, which is not loopback, without "
                          "--token-file: anyone on that network could fly the vehicle.")
-    if not args.timeout > 0:
-        raise InputError(f"--timeout takes seconds above 0, got {args.timeout!r}.")
-    if not 0 <= args.reserve < 100:
-        raise InputError(f"--reserve takes a percentage from 0 to below 100, got {args.reserve!r}.")
+    # Every option, the profile and the wind against it, before the service starts.
+    from ecoflight_companion.cli.common import (check_reserve, check_timeout, check_url,
+                                                check_wind)
+
+    check_timeout(args.timeout)
+    check_reserve(args.reserve)
+    check_url(args.connect)
+    wind = tuple(parse_floats(args.wind, "--wind", 2))
+    check_wind(wind, default_profile() if args.profile is None else load_profile(args.profile))
     config = Config(url=args.connect, map_path=Path(args.map),
                     state_dir=Path(args.state_dir).expanduser(),
                     profile_path=None if args.profile is None else Path(args.profile),
                     reserve_pct=args.reserve, on_low_battery=args.on_low_battery,
-                    timeout_s=args.timeout,
-                    wind_mps=tuple(parse_floats(args.wind, "--wind", 2)))
+                    timeout_s=args.timeout, wind_mps=wind)
     asyncio.run(serve(config, host, port, token))
     return 0
 

@@ -43,6 +43,15 @@ from ecoflight_companion.mission import ENDINGS as END_ACTIONS
 
 #: Largest request body accepted, bytes (a goal is well under 200).
 MAX_BODY_BYTES = 16 * 1024
+#: Largest |x| and |y| of a goal in map metres: no multirotor flies 100 km on a battery,
+#: so a farther goal is a typo (the map then says whether a nearer one is on it).
+MAX_GOAL_M = 100_000.0
+#: Largest |z| of a goal and |alt_rel| of a geodetic one, metres: 10 km is above any
+#: ceiling a map may have (maps.SCALAR_RANGES).
+MAX_GOAL_HEIGHT_M = 10_000.0
+#: Largest speed a client may ask, m/s: above any multirotor's (the profile then holds
+#: the plan to its own top speed).
+MAX_SPEED_MPS = 150.0
 _log = logging.getLogger(__name__)
 _MAX_BODY = web.AppKey("max_body_bytes", int)
 
@@ -73,9 +82,25 @@ class GoalRequest:
                 "start_mission": self.start_mission}
 
 
-def _number(value: object) -> bool:
-    return (isinstance(value, (int, float)) and not isinstance(value, bool)
-            and math.isfinite(value))
+def _number(value: object, limit: float = math.inf) -> bool:
+    """A JSON number (not a boolean) that is finite and at most `limit` in size."""
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return False
+    try:
+        number = float(value)  # a 400-digit integer has no float: too large
+    except OverflowError:
+        return False
+    return math.isfinite(number) and abs(number) <= limit
+
+
+def _show(value: object) -> str:
+    """A client's value for a sentence: a string quoted, anything else as JSON, cut to
+    60 characters."""
+    try:
+        text = repr(value) if isinstance(value, str) else json.dumps(value)
+    except (ValueError, TypeError, RecursionError):
+        text = repr(type(value).__name__)
+    return text if len(text) <= 60 else f"{text[:40]}... ({len(text)} characters)"
 
 
 def parse_goal(body: object) -> GoalRequest:
@@ -106,7 +131,8 @@ def parse_goal(body: object) -> GoalRequest:
         raise BadRequest(f"the body must be a JSON object, got {type(body).__name__}.")
     unknown = sorted(set(body) - {"goal", "speed", "end", "start_mission"})
     if unknown:
-        raise BadRequest(f"unknown key {unknown[0]!r}; expected goal, speed, end, start_mission.")
+        raise BadRequest(f"unknown key {_show(unknown[0])}; expected goal, speed, end, "
+                         "start_mission.")
     if "goal" not in body:
         raise BadRequest("the key 'goal' is missing; expected [x, y, z] or "
                          "{\"lat\", \"lon\", \"alt_rel\"}.")
@@ -114,27 +140,40 @@ def parse_goal(body: object) -> GoalRequest:
     goal_m = goal_geodetic = None
     if isinstance(goal, list):
         if len(goal) != 3 or not all(_number(v) for v in goal):
-            raise BadRequest(f"goal {goal!r} must be three finite numbers [x, y, z] in metres.")
+            raise BadRequest(f"goal {_show(goal)} must be three finite numbers [x, y, z] in "
+                             "metres.")
+        x, y, z = goal
+        if not (_number(x, MAX_GOAL_M) and _number(y, MAX_GOAL_M)
+                and _number(z, MAX_GOAL_HEIGHT_M)):
+            raise BadRequest(f"goal {_show(goal)} is too far: expected x and y within "
+                             f"{MAX_GOAL_M:g} m and z within {MAX_GOAL_HEIGHT_M:g} m of the "
+                             "map's origin.")
         goal_m = tuple(float(v) for v in goal)
     elif isinstance(goal, dict):
         if set(goal) != {"lat", "lon", "alt_rel"} or not all(_number(v) for v in goal.values()):
-            raise BadRequest(f"goal {goal!r} must be {{\"lat\", \"lon\", \"alt_rel\"}} with "
-                             "finite numbers (degrees, metres above home) and no other keys.")
+            raise BadRequest(f"goal {_show(goal)} must be {{\"lat\", \"lon\", \"alt_rel\"}} "
+                             "with finite numbers (degrees, metres above home) and no other "
+                             "keys.")
         if not (-90 <= goal["lat"] <= 90 and -180 <= goal["lon"] <= 180):
-            raise BadRequest(f"goal lat {goal['lat']!r}, lon {goal['lon']!r} are not a "
-                             "latitude in -90..90 and a longitude in -180..180 degrees.")
+            raise BadRequest(f"goal lat {_show(goal['lat'])}, lon {_show(goal['lon'])} are not "
+                             "a latitude in -90..90 and a longitude in -180..180 degrees.")
+        if not _number(goal["alt_rel"], MAX_GOAL_HEIGHT_M):
+            raise BadRequest(f"goal alt_rel {_show(goal['alt_rel'])} must be within "
+                             f"{MAX_GOAL_HEIGHT_M:g} m of home.")
         goal_geodetic = (float(goal["lat"]), float(goal["lon"]), float(goal["alt_rel"]))
     else:
-        raise BadRequest(f"goal {goal!r} must be [x, y, z] or {{\"lat\", \"lon\", \"alt_rel\"}}.")
+        raise BadRequest(f"goal {_show(goal)} must be [x, y, z] or "
+                         "{\"lat\", \"lon\", \"alt_rel\"}.")
     speed = body.get("speed", "auto")
-    if speed != "auto" and not (_number(speed) and speed > 0):
-        raise BadRequest(f"speed {speed!r} must be \"auto\" or a number of m/s above 0.")
+    if speed != "auto" and not (_number(speed, MAX_SPEED_MPS) and speed > 0):
+        raise BadRequest(f"speed {_show(speed)} must be \"auto\" or a number of m/s above 0 "
+                         f"and at most {MAX_SPEED_MPS:g}.")
     end = body.get("end", "land")
     if end not in END_ACTIONS:
-        raise BadRequest(f"end {end!r} must be one of {', '.join(END_ACTIONS)}.")
+        raise BadRequest(f"end {_show(end)} must be one of {', '.join(END_ACTIONS)}.")
     start_mission = body.get("start_mission", False)
     if not isinstance(start_mission, bool):
-        raise BadRequest(f"start_mission {start_mission!r} must be true or false.")
+        raise BadRequest(f"start_mission {_show(start_mission)} must be true or false.")
     return GoalRequest(goal_m, goal_geodetic, speed if speed == "auto" else float(speed),
                        end, start_mission)
 
@@ -197,7 +236,8 @@ def _auth(token: str) -> Callable:
 
     @web.middleware
     async def check(request: web.Request, handler: Callable[[web.Request], Awaitable]):
-        given = request.headers.get("Authorization", "").encode()
+        # Header bytes that are not UTF-8 arrive as surrogates: encode them back, never fail.
+        given = request.headers.get("Authorization", "").encode("utf-8", "surrogateescape")
         # Constant time: the comparison does not say how much of the token was right.
         if not hmac.compare_digest(given, expected):
             return error_response(401, "a valid bearer token is required "
@@ -214,8 +254,16 @@ async def _json_body(request: web.Request, allow_empty: bool = False) -> object:
         return {}
     try:
         return json.loads(raw)
-    except (UnicodeDecodeError, json.JSONDecodeError) as error:
-        raise BadRequest(f"the body is not valid JSON ({error}).") from None
+    except RecursionError:
+        raise BadRequest("the body nests arrays or objects too deeply; a goal is one "
+                         "object with a list of three numbers.") from None
+    except ValueError as error:
+        # Not JSON, not UTF-8, or an integer past Python's 4300-digit conversion limit.
+        raise BadRequest(f"the body is not valid JSON ({_cut(str(error))}).") from None
+
+
+def _cut(text: str, limit: int = 120) -> str:
+    return text if len(text) <= limit else text[:limit] + "..."
 
 
 def make_app(service: ServiceProtocol, *, token: str | None = None,
@@ -251,7 +299,7 @@ def make_app(service: ServiceProtocol, *, token: str | None = None,
     async def get_mission(request: web.Request) -> web.Response:
         mission = service.mission(request.match_info["id"])
         if mission is None:
-            return error_response(404, f"no mission {request.match_info['id']!r}; "
+            return error_response(404, f"no mission {_show(request.match_info['id'])}; "
                                        "GET /v1/missions lists them.")
         return web.json_response(mission)
 
@@ -261,7 +309,8 @@ def make_app(service: ServiceProtocol, *, token: str | None = None,
             raise BadRequest("POST /v1/missions/{id}/start takes no body (or {}).")
         mission_id = request.match_info["id"]
         if service.mission(mission_id) is None:
-            return error_response(404, f"no mission {mission_id!r}; GET /v1/missions lists them.")
+            return error_response(404, f"no mission {_show(mission_id)}; GET /v1/missions "
+                                       "lists them.")
         return web.json_response(await service.start_mission(mission_id))
 
     async def delete_mission(request: web.Request) -> web.Response:
@@ -315,17 +364,21 @@ OPENAPI: dict = {
                 "properties": {
                     "goal": {"oneOf": [
                         {"type": "array", "items": {"type": "number"}, "minItems": 3,
-                         "maxItems": 3, "description": "x, y, z: local ENU metres of the map"},
+                         "maxItems": 3, "description": "x, y, z: local ENU metres of the map "
+                         f"(|x|, |y| <= {MAX_GOAL_M:g}, |z| <= {MAX_GOAL_HEIGHT_M:g})"},
                         {"type": "object", "required": ["lat", "lon", "alt_rel"],
                          "additionalProperties": False,
                          "properties": {"lat": {"type": "number", "minimum": -90, "maximum": 90},
                                         "lon": {"type": "number", "minimum": -180,
                                                 "maximum": 180},
                                         "alt_rel": {"type": "number",
+                                                    "minimum": -MAX_GOAL_HEIGHT_M,
+                                                    "maximum": MAX_GOAL_HEIGHT_M,
                                                     "description": "metres above home"}}},
                     ]},
                     "speed": {"oneOf": [{"type": "string", "enum": ["auto"]},
-                                        {"type": "number", "exclusiveMinimum": 0}],
+                                        {"type": "number", "exclusiveMinimum": 0,
+                                         "maximum": MAX_SPEED_MPS}],
                               "default": "auto", "description": "cruise ground speed, m/s"},
                     "end": {"type": "string", "enum": list(END_ACTIONS), "default": "land"},
                     "start_mission": {"type": "boolean", "default": False},

@@ -66,3 +66,9 @@ class VerificationError(EcoFlightError):
     """The mission read back from the vehicle differs from the one uploaded."""
 
     exit_code = 6
+
+
+class Interrupted(EcoFlightError):
+    """SIGINT or SIGTERM arrived during a mission transfer, which was finished first."""
+
+    exit_code = 130

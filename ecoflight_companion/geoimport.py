@@ -14,24 +14,43 @@ GeoJSON (RFC 7946, WGS84 longitude/latitude), as Overpass turbo, osmium or
 osmtogeojson export it (tags flat in ``properties`` or under
 ``properties.tags``):
 
-- Only features tagged ``building`` or ``building:part`` (any value but
-  ``no``) with Polygon or MultiPolygon geometry are used; holes (courtyards)
-  stay open. A cell belongs to a footprint when its centre lies inside it
-  (rasterio ``all_touched=False``).
+- Buildings: features tagged ``building`` or ``building:part`` (any value
+  but ``no``) with Polygon or MultiPolygon geometry (osmium-style exports
+  give multipolygon relations so), and building relations that the export
+  gives as their member ways: Overpass turbo (osmtogeojson) writes a
+  relation it did not assemble as untagged LineString/Polygon features with
+  the relation's role and tags under ``@relations``; their outer ways (role
+  ``outer`` or empty, ``outline`` for ``type=building``) are joined into
+  rings, the inner rings cut out, and the relation's tags give the height.
+  A ring left open (a way missing from the export) is closed with a straight
+  edge. Holes (courtyards) stay open.
+- Rasterised conservatively: a cell is an obstacle when any part of its
+  square touches a footprint (rasterio ``all_touched=True``), so no building
+  shrinks and thin structures do not vanish; the report says how many cells
+  that adds over the cell-centre rule.
 - Height of a feature: the ``height`` tag (metres, or with a unit: "12",
   "12 m", "12.5m", "40 ft", "40'", "40'6\\""), else ``building:height``,
-  else (``building:levels`` + ``roof:levels``) x level height, else the
-  default height. A height tag that cannot be read, or is not in
-  (0, 1000] m, falls back to the levels and is counted in the report.
+  else (``building:levels`` + ``roof:levels``) x level height. A height tag
+  that cannot be read, or is not in (0, 1000] m, falls back to the levels
+  and is counted in the report.
+- A building with neither gets a guessed height, learnt from the same file
+  (`guess_heights`): the median height of the tagged buildings of its kind
+  (``building=*`` value) when there are at least `MIN_TAGGED_PER_TYPE`,
+  else the median of every known height in the file, else
+  `FALLBACK_HEIGHT_M` (20 m); or one fixed ``default_height_m`` if the
+  caller gives it. The report lists each guess and its basis, and the map's
+  ``guessed`` layer marks the cells whose top is a guess (`maps.guessed_under`
+  tells how many of them a route crosses, and at what clearance).
 - OSM's simple 3D buildings scheme: a ``building:part`` describes one part
   of a building whose outline is the ``building`` feature, and the outline's
   own height is only the whole building's (usually its highest part's). So
-  in every cell covered by a part, the parts decide (the highest part there)
-  and the outline is ignored; cells of an outline covered by no part keep
-  the outline's height, which can only over-block. ``min_height`` /
-  ``building:min_level`` (a part that starts above the ground) are read for
-  sanity only: a height map records the top of each cell and blocks
-  everything below it, so the space under an overhang is treated as solid.
+  where a part stands, the parts decide (the highest part there); what of
+  an outline no part covers keeps the outline's height, which can only
+  over-block. ``min_height`` / ``building:min_level`` (a part that starts
+  above the ground): a height map records the top of each cell and blocks
+  everything below it, so the space under an overhang is treated as solid;
+  a part whose min_height is not below its height is read as standing on it
+  (top = min_height + height) rather than dropped.
 - Ground is flat at the datum (zeros); the datum's altitude is given by the
   caller (0 m AMSL by default).
 
@@ -77,7 +96,13 @@ from ecoflight_companion.maps import (
 MAX_CELLS = 2 * 10**8
 #: Highest believable building height; larger tags are treated as typos.
 MAX_BUILDING_HEIGHT_M = 1000.0
-DEFAULT_HEIGHT_M = 9.0
+#: Fewest buildings of one `building=*` kind with a known height whose median the untagged
+#: buildings of that kind take (with fewer: the median of every known height in the file).
+MIN_TAGGED_PER_TYPE = 3
+#: Height of an untagged building when the file has fewer than MIN_TAGGED_PER_TYPE known
+#: heights to learn from: a six-storey block, high on purpose, since a guess that is too
+#: low is what puts a drone into a roof (the old flat default was 9 m).
+FALLBACK_HEIGHT_M = 20.0
 DEFAULT_LEVEL_HEIGHT_M = 3.2
 DEFAULT_MARGIN_M = 10.0
 GEO_EXTRA = "pip install 'ecoflight-companion[geo]'"
@@ -173,48 +198,136 @@ def _check_resolutions(resolution_m: float, vertical_resolution_m: float | None,
 
 
 @dataclass(frozen=True)
+class HeightGuess:
+    """The height given to the buildings of one kind that had no height or levels tag.
+
+    Attributes
+    ----------
+    kind : str
+        The ``building=*`` value (``building:part=*`` for parts), e.g. "apartments".
+    buildings : int
+        How many buildings of that kind got this height.
+    height_m : float
+        The guessed height.
+    basis : str
+        "type": the median of the buildings of this kind with a known height;
+        "all": too few of this kind, the median of every known height in the file;
+        "fallback": too few known heights in the file, `FALLBACK_HEIGHT_M`;
+        "given": the caller's fixed `default_height_m`.
+    samples : int
+        How many known heights the median is of (0 for "fallback" and "given").
+    """
+
+    kind: str
+    buildings: int
+    height_m: float
+    basis: str
+    samples: int
+
+    def why(self) -> str:
+        """e.g. "median of 187 tagged"."""
+        return {
+            "type": f"median of {self.samples} tagged",
+            "all": f"median of all {self.samples} tagged",
+            "fallback": f"fallback: fewer than {MIN_TAGGED_PER_TYPE} tagged in the file",
+            "given": "--default-height",
+        }[self.basis]
+
+    def describe(self) -> str:
+        """e.g. "apartments 368 at 16 m (median of 187 tagged)"."""
+        return f"{self.kind} {self.buildings} at {round(self.height_m, 1):g} m ({self.why()})"
+
+
+@dataclass(frozen=True)
 class ImportReport:
     """What a GeoJSON conversion used, and why it skipped the rest.
 
     Attributes
     ----------
     used : int
-        Building and building:part features rasterised.
+        Building and building:part footprints rasterised (features and assembled relations).
     from_height : int
         Of those, how many had a readable height tag.
     from_levels : int
         How many took their height from building:levels (+ roof:levels).
-    defaulted : int
-        How many got the default height.
+    guessed : int
+        How many got a guessed height (see `guesses`); their cells are marked in the
+        map's `guessed` layer.
     parts : int
         How many of the used features were building:part.
     unreadable_height : int
-        Height tags that could not be read (they fell back to levels/default).
+        Height tags that could not be read (they fell back to levels/guess).
+    relations : int
+        Buildings assembled from the member ways of a relation (Overpass exports give
+        those as untagged LineString/Polygon features with the tags under "@relations").
+    open_rings : int
+        Outer or inner rings of those relations that did not close (a member way missing
+        from the export) and were closed with a straight edge.
+    raised_parts : int
+        Parts whose min_height was not below their height, read as stacked on it
+        (top = min_height + height) rather than dropped.
     skipped : dict
         Reason -> number of features not used.
+    guesses : tuple of HeightGuess
+        One per building kind that got a guessed height, most buildings first.
+    cells, cells_by_centre : int
+        Obstacle cells of the map (every cell a footprint touches), and how many the
+        old rule (cell centre inside a footprint) would have marked.
     """
 
     used: int
     from_height: int
     from_levels: int
-    defaulted: int
+    guessed: int
     parts: int
     unreadable_height: int
+    relations: int = 0
+    open_rings: int = 0
+    raised_parts: int = 0
     skipped: dict[str, int] = field(default_factory=dict)
+    guesses: tuple[HeightGuess, ...] = ()
+    cells: int = 0
+    cells_by_centre: int = 0
 
     def summary(self) -> str:
         """One line for a person, e.g. "used 12 buildings (5 height tag, ...); skipped 3 (...)"."""
         text = (
             f"used {self.used} buildings ({self.from_height} height tag, {self.from_levels} levels, "
-            f"{self.defaulted} default height; {self.parts} building:part)"
+            f"{self.guessed} guessed height; {self.parts} building:part; {self.relations} "
+            "relations assembled from member ways)"
         )
+        if self.cells:
+            text += (f"; {self.cells} obstacle cells ({self.cells - self.cells_by_centre} more "
+                     "than by cell centres)")
+        if self.open_rings:
+            text += f"; {self.open_rings} open relation rings closed with a straight edge"
         if self.unreadable_height:
             text += f"; {self.unreadable_height} unreadable height tags fell back"
+        if self.raised_parts:
+            text += f"; {self.raised_parts} parts with min_height >= height stacked on it"
         skipped = sum(self.skipped.values())
         if skipped:
             reasons = ", ".join(f"{n} {why}" for why, n in sorted(self.skipped.items()))
             text += f"; skipped {skipped} ({reasons})"
         return text
+
+    def guess_summary(self) -> str:
+        """One line, e.g. "759 buildings got a guessed height: apartments 368 at 16 m (median
+        of 187 tagged), ...; 367 others at 12.8 m (median of all 255 tagged: yes 228, ...)"
+        ("" when every height was tagged)."""
+        if not self.guessed:
+            return ""
+        own = [g.describe() for g in self.guesses if g.basis == "type"]
+        pooled = [g for g in self.guesses if g.basis != "type"]
+        if pooled:
+            first = pooled[0]
+            kinds = ", ".join(f"{g.kind} {g.buildings}" for g in pooled[:6])
+            kinds += ", ..." if len(pooled) > 6 else ""
+            label = "others" if own else "buildings"
+            own.append(f"{sum(g.buildings for g in pooled)} {label} at "
+                       f"{round(first.height_m, 1):g} m ({first.why()}: {kinds})")
+        return f"{self.guessed} buildings got a guessed height: " + ", ".join(own[:-1]) + \
+            ("; " if len(own) > 1 else "") + own[-1]
 
 
 def parse_height_m(text: object) -> float | None:
@@ -254,7 +367,7 @@ def _levels(value: object) -> float | None:
 
 
 def building_height_m(tags: Mapping[str, Any], *, level_height_m: float = DEFAULT_LEVEL_HEIGHT_M,
-                      default_height_m: float = DEFAULT_HEIGHT_M) -> tuple[float, str, bool]:
+                      default_height_m: float = FALLBACK_HEIGHT_M) -> tuple[float, str, bool]:
     """Height of one building from its OSM tags.
 
     Parameters
@@ -367,69 +480,323 @@ def _parse_bbox(bbox: tuple[float, float, float, float]) -> tuple[float, float, 
     return south, west, north, east
 
 
-class _Building(NamedTuple):
-    shape: Any  # shapely (Multi)Polygon, lon/lat degrees, later local metres
-    height_m: float
-    is_part: bool
-    source: str  # "height", "levels" or "default"
-    unreadable: bool  # a height tag was there but could not be used
+class Building(NamedTuple):
+    """One footprint to rasterise, as `collect_buildings` finds it."""
+
+    shape: Any  # shapely (Multi)Polygon, lon/lat degrees (local metres once projected)
+    height_m: float  # top above the ground; NaN until guessed when source is "guessed"
+    is_part: bool  # a building:part (parts decide over the outline where they stand)
+    source: str  # "height", "levels" or "guessed"
+    kind: str  # the building=* (or building:part=*) value, e.g. "apartments"
+    osm_id: str  # "way/1", "relation/2", ... as far as the export tells ("" if not)
+    unreadable: bool = False  # a height tag was there but could not be used
+    min_height_m: float = 0.0  # where a part starts above the ground
 
 
-def _buildings(features: list, shapely, level_height_m: float,
-               default_height_m: float) -> tuple[list[_Building], int, Counter]:
-    """The usable building footprints, the number of polygon features, and skip reasons."""
-    skipped: Counter[str] = Counter()
-    polygons = 0
-    buildings = []
+@dataclass
+class _Collected:
+    buildings: list[Building]
+    polygons: int = 0  # Polygon/MultiPolygon features seen
+    assembled: set[str] = field(default_factory=set)  # ids of relations built from member ways
+    open_rings: int = 0
+    skipped: Counter = field(default_factory=Counter)
+
+
+def _osm_id(feature: dict) -> str:
+    """ "way/1", "relation/2", ...: the feature's id, its "@id", or osmtogeojson's type + id."""
+    props = feature.get("properties") if isinstance(feature.get("properties"), dict) else {}
+    for value in (props.get("@id"), feature.get("id")):
+        if isinstance(value, str) and "/" in value:
+            return value
+    if props.get("type") in ("node", "way", "relation") and props.get("id") is not None:
+        return f"{props['type']}/{props['id']}"
+    return ""
+
+
+def _memberships(feature: dict) -> list[dict]:
+    """The relations a feature is a member of: "@relations" (flat osmtogeojson properties,
+    as Overpass turbo exports) or "relations" (nested), each {"role", "rel", "reltags"}."""
+    props = feature.get("properties")
+    if not isinstance(props, dict):
+        return []
+    entries = props.get("@relations", props.get("relations"))
+    return [e for e in entries if isinstance(e, dict)] if isinstance(entries, list) else []
+
+
+def _building_kind(tags: Mapping[str, Any]) -> tuple[bool, bool, str]:
+    """(is a building or part, is a part, kind) of a tag set."""
+    is_part = _is_tagged(tags, "building:part")
+    is_building = is_part or _is_tagged(tags, "building")
+    value = tags.get("building:part") if is_part else tags.get("building")
+    return is_building, is_part, str(value).strip().lower() if is_building else ""
+
+
+def _lines_of(shapely, geometry: dict) -> list:
+    """The line work of a member way's geometry (LineString, or a Polygon's rings)."""
+    try:
+        shape = shapely.geometry.shape(geometry)
+    except (ValueError, TypeError, AttributeError, IndexError, KeyError):
+        return []
+    if shape.is_empty:
+        return []
+    if shape.geom_type in ("LineString", "LinearRing"):
+        return [shapely.geometry.LineString(shape.coords)]
+    if shape.geom_type == "MultiLineString":
+        return list(shape.geoms)
+    if shape.geom_type in ("Polygon", "MultiPolygon"):
+        polygons = getattr(shape, "geoms", [shape])
+        return [shapely.geometry.LineString(ring.coords)
+                for polygon in polygons for ring in (polygon.exterior, *polygon.interiors)]
+    return []
+
+
+def _polygonal(shapely, shape):
+    """The polygonal part of a shape, repaired if invalid (e.g. a self-touching ring)."""
+    if shape.is_valid and shape.geom_type in ("Polygon", "MultiPolygon"):
+        return shape
+    shape = shapely.make_valid(shape)
+    parts = [g for g in getattr(shape, "geoms", [shape]) if g.geom_type in ("Polygon", "MultiPolygon")]
+    return shapely.union_all(parts) if parts else shapely.geometry.Polygon()
+
+
+def _rings(shapely, lines: list) -> tuple[Any, int]:
+    """Member ways joined end to end into rings -> (their polygons' union, rings left open).
+
+    Ways that join into a closed ring make a polygon; a chain that stays open (a way
+    missing from the export) is closed with a straight edge between its ends, so what
+    it outlines is still blocked.
+    """
+    merged = shapely.line_merge(shapely.geometry.MultiLineString(lines)) if lines else None
+    polygons, open_rings = [], 0
+    for line in getattr(merged, "geoms", [merged] if merged is not None else []):
+        coords = list(line.coords)
+        if len(coords) < 3:
+            continue
+        if not line.is_closed:
+            open_rings += 1
+            coords.append(coords[0])
+        polygons.append(_polygonal(shapely, shapely.geometry.Polygon(coords)))
+    return shapely.union_all(polygons) if polygons else shapely.geometry.Polygon(), open_rings
+
+
+#: Member roles that outline a building relation, and that cut holes in it.
+_OUTER_ROLES = {"multipolygon": ("outer", ""), "building": ("outline",)}
+_INNER_ROLES = {"multipolygon": ("inner",), "building": ()}
+
+
+def _with_height(tags: Mapping[str, Any], level_height_m: float) -> tuple[float, str, bool]:
+    """(height or NaN, "height" | "levels" | "guessed", unreadable) from the tags."""
+    height, source, unreadable = building_height_m(tags, level_height_m=level_height_m,
+                                                   default_height_m=math.nan)
+    return height, ("guessed" if source == "default" else source), unreadable
+
+
+def collect_buildings(data: Mapping[str, Any], *, name: str = "GeoJSON",
+                      level_height_m: float = DEFAULT_LEVEL_HEIGHT_M) -> tuple[list[Building], _Collected]:
+    """Every building footprint of a GeoJSON export, in longitude/latitude.
+
+    - Features tagged ``building`` or ``building:part`` with Polygon or MultiPolygon
+      geometry, one building each (osmium exports give multipolygon relations this way).
+    - Buildings made of the member ways of a relation (Overpass turbo / osmtogeojson
+      exports give a relation that they did not assemble themselves as its member ways,
+      untagged LineString or Polygon features carrying the relation's role and tags
+      under "@relations"): the outer ways (role outer or empty; outline for
+      ``type=building``) joined into rings, minus the inner rings, with the relation's
+      tags. A relation that is also in the export as a feature of its own is not
+      assembled again.
+
+    Heights are the tags' (see `building_height_m`); a building without one gets
+    NaN and source "guessed" (`geojson_to_map` fills it in).
+
+    Returns
+    -------
+    (buildings, collected)
+        `collected` carries the counts for the report.
+    """
+    _, shapely, _ = _geo("from-geojson")
+    features = _features(data, name)
+    found = _Collected([])
+    present: set[str] = set()
+    members: dict[str, dict] = {}
     for feature in features:
         geometry = feature.get("geometry") if isinstance(feature, dict) else None
         kind = geometry.get("type") if isinstance(geometry, dict) else None
-        if kind not in ("Polygon", "MultiPolygon"):
-            skipped[f"{kind or 'no'} geometry"] += 1
+        if not isinstance(feature, dict):
+            found.skipped["not a feature"] += 1
             continue
-        polygons += 1
+        osm_id = _osm_id(feature)
         tags = _tags(feature)
-        is_part = _is_tagged(tags, "building:part")
-        if not (is_part or _is_tagged(tags, "building")):
-            skipped["not a building"] += 1
+        is_building, is_part, building_kind = _building_kind(tags)
+        member_of = []
+        for entry in _memberships(feature):
+            reltags = entry.get("reltags")
+            if not isinstance(reltags, dict) or not _building_kind(reltags)[0]:
+                continue
+            rel_type = str(reltags.get("type", "multipolygon"))
+            role = str(entry.get("role") or "")
+            side = ("outer" if role in _OUTER_ROLES.get(rel_type, ()) else
+                    "inner" if role in _INNER_ROLES.get(rel_type, ()) else None)
+            if side is not None and entry.get("rel") is not None:
+                member_of.append((f"relation/{entry['rel']}", side, reltags))
+        for rel_id, side, reltags in member_of:
+            relation = members.setdefault(rel_id, {"tags": reltags, "outer": [], "inner": []})
+            relation[side].extend(_lines_of(shapely, geometry) if kind else [])
+
+        if kind in ("Polygon", "MultiPolygon"):
+            found.polygons += 1
+        if not is_building:
+            if not member_of:
+                found.skipped[f"{kind or 'no'} geometry" if kind not in ("Polygon", "MultiPolygon")
+                              else "not a building"] += 1
+            continue
+        if kind not in ("Polygon", "MultiPolygon"):
+            found.skipped[f"{kind or 'no'} geometry"] += 1
             continue
         try:
             shape = shapely.geometry.shape(geometry)
-        except (ValueError, TypeError, AttributeError, IndexError):
-            skipped["malformed geometry"] += 1
+        except (ValueError, TypeError, AttributeError, IndexError, KeyError):
+            found.skipped["malformed geometry"] += 1
             continue
-        if not shape.is_valid:  # e.g. a self-touching ring: keep its polygonal parts
-            shape = shapely.make_valid(shape)
-            shape = shapely.union_all([g for g in getattr(shape, "geoms", [shape])
-                                       if g.geom_type in ("Polygon", "MultiPolygon")])
+        shape = _polygonal(shapely, shape)
         if shape.is_empty or shape.area == 0:
-            skipped["empty footprint"] += 1
+            found.skipped["empty footprint"] += 1
             continue
-        height, source, unreadable = building_height_m(
-            tags, level_height_m=level_height_m, default_height_m=default_height_m)
-        if _min_height_m(tags, level_height_m) >= height:
-            skipped["min_height not below height"] += 1
+        if osm_id.startswith("relation/"):
+            present.add(osm_id)
+        height, source, unreadable = _with_height(tags, level_height_m)
+        found.buildings.append(Building(shape, height, is_part, source, building_kind, osm_id,
+                                        unreadable, _min_height_m(tags, level_height_m)))
+
+    for rel_id, relation in members.items():
+        if rel_id in present:
             continue
-        buildings.append(_Building(shape, height, is_part, source, unreadable))
-    return buildings, polygons, skipped
+        outer, open_outer = _rings(shapely, relation["outer"])
+        if outer.is_empty or outer.area == 0:
+            found.skipped["relation without a closed outer ring"] += 1
+            continue
+        inner, open_inner = _rings(shapely, relation["inner"])
+        shape = _polygonal(shapely, outer.difference(inner) if not inner.is_empty else outer)
+        if shape.is_empty or shape.area == 0:
+            found.skipped["empty footprint"] += 1
+            continue
+        tags = relation["tags"]
+        _, is_part, building_kind = _building_kind(tags)
+        height, source, unreadable = _with_height(tags, level_height_m)
+        found.buildings.append(Building(shape, height, is_part, source, building_kind, rel_id,
+                                        unreadable, _min_height_m(tags, level_height_m)))
+        found.assembled.add(rel_id)
+        found.open_rings += open_outer + open_inner
+    return found.buildings, found
 
 
-def _rasterise(rasterio, buildings: list[_Building], ny: int, nx: int,
-               resolution_m: float) -> np.ndarray:
-    """Top of the buildings per cell (cell centres inside), parts before outlines."""
+#: building=* values that name no type of building: their guesses learn from the whole file.
+_NO_TYPE = {"yes", "", "true", "1"}
+
+
+def guess_heights(buildings: list[Building], default_height_m: float | None = None
+                  ) -> tuple[list[Building], tuple[HeightGuess, ...]]:
+    """Give every building without a height tag a height learnt from the same file.
+
+    The guess for a building of kind K (its ``building=*`` value) is the median height
+    of the buildings of kind K with a known height (height or levels tag), when there
+    are at least `MIN_TAGGED_PER_TYPE` of them; else the median of every known height
+    in the file (again at least `MIN_TAGGED_PER_TYPE`); else `FALLBACK_HEIGHT_M`.
+    ``building=yes`` names no type (the small sheds that mappers tag with levels are
+    no guide to the untagged blocks), so it always takes the median of the whole file.
+    A `default_height_m` given by the caller replaces all of that with one fixed height.
+
+    Example
+    -------
+    >>> box = None  # shapes do not matter here
+    >>> known = [Building(box, h, False, "height", "apartments", "") for h in (15, 16, 20)]
+    >>> done, guesses = guess_heights(known + [Building(box, math.nan, False, "guessed", "apartments", "")])
+    >>> done[-1].height_m, guesses[0].describe()
+    (16.0, 'apartments 1 at 16 m (median of 3 tagged)')
+    """
+    known: dict[str, list[float]] = {}
+    for b in buildings:
+        if b.source != "guessed":
+            known.setdefault(b.kind, []).append(b.height_m)
+    everything = [h for heights in known.values() for h in heights]
+    rule: dict[str, tuple[float, str, int]] = {}
+
+    def guess(kind: str) -> tuple[float, str, int]:
+        if kind not in rule:
+            if default_height_m is not None:
+                rule[kind] = (float(default_height_m), "given", 0)
+            elif kind not in _NO_TYPE and len(known.get(kind, ())) >= MIN_TAGGED_PER_TYPE:
+                rule[kind] = (float(np.median(known[kind])), "type", len(known[kind]))
+            elif len(everything) >= MIN_TAGGED_PER_TYPE:
+                rule[kind] = (float(np.median(everything)), "all", len(everything))
+            else:
+                rule[kind] = (FALLBACK_HEIGHT_M, "fallback", 0)
+        return rule[kind]
+
+    done, counts = [], Counter()
+    for b in buildings:
+        if b.source == "guessed":
+            b = b._replace(height_m=guess(b.kind)[0])
+            counts[b.kind] += 1
+        done.append(b)
+    guesses = tuple(HeightGuess(kind, n, *rule[kind]) for kind, n in counts.most_common())
+    return done, guesses
+
+
+def _stack_parts(buildings: list[Building]) -> tuple[list[Building], int]:
+    """A part whose min_height is not below its height is read as standing on its
+    min_height (top = min_height + height): kept, never dropped."""
+    raised, out = 0, []
+    for b in buildings:
+        if b.min_height_m > 0 and b.min_height_m >= b.height_m:
+            b = b._replace(height_m=b.min_height_m + b.height_m)
+            raised += 1
+        out.append(b)
+    return out, raised
+
+
+def _rasterise(rasterio, shapely, buildings: list[Building], ny: int, nx: int,
+               resolution_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(top of the buildings per cell, its top from known heights only, top with
+    all_touched=False for comparison's sake) over every cell a footprint touches.
+
+    Conservative: a cell is painted when any part of its square touches a footprint
+    (rasterio ``all_touched=True``), so no footprint shrinks and nothing thin vanishes.
+    Parts decide where they stand (the highest part); the part of an outline that no
+    part covers keeps the outline's height. Each cell keeps its highest footprint.
+    """
     transform = _north_up(rasterio, ny, resolution_m)
 
-    def paint(shapes: list) -> np.ndarray:
+    def paint(shapes: list, all_touched: bool = True) -> np.ndarray:
         grid = np.full((ny, nx), np.nan, dtype=np.float32)
         if shapes:
             # Painted in ascending height, each cell keeps its highest footprint.
             rasterio.features.rasterize(sorted(shapes, key=lambda s: s[1]), out=grid,
-                                        transform=transform, all_touched=False)
+                                        transform=transform, all_touched=all_touched)
         return np.flipud(grid)  # rasters run north to south; heights[iy] runs south to north
 
-    parts = paint([(b.shape, b.height_m) for b in buildings if b.is_part])
-    outlines = paint([(b.shape, b.height_m) for b in buildings if not b.is_part])
-    return np.where(np.isnan(parts), np.nan_to_num(outlines, nan=0.0), parts).astype(np.float32)
+    parts = [b for b in buildings if b.is_part]
+    tree = shapely.STRtree([b.shape for b in parts])
+    outlines = []  # (what of the outline no part covers, height, guessed)
+    for b in buildings:
+        if b.is_part:
+            continue
+        near = tree.query(b.shape, predicate="intersects") if parts else []
+        rest = b.shape.difference(shapely.union_all([parts[i].shape for i in near])) \
+            if len(near) else b.shape
+        if not rest.is_empty:
+            outlines.append((rest, b.height_m, b.source == "guessed"))
+
+    def top(items: list, all_touched: bool = True) -> np.ndarray:
+        return paint([(s, h) for s, h, _ in items], all_touched)
+
+    part_items = [(b.shape, b.height_m, b.source == "guessed") for b in parts]
+    every = part_items + outlines
+    known = [item for item in every if not item[2]]
+    with np.errstate(invalid="ignore"):
+        heights = np.nan_to_num(top(every), nan=0.0)
+        from_known = np.nan_to_num(top(known), nan=0.0)
+        centres = np.nan_to_num(np.fmax(top(part_items, False), top(outlines, False)), nan=0.0)
+    return heights.astype(np.float32), from_known.astype(np.float32), centres.astype(np.float32)
 
 
 def geojson_to_map(
@@ -438,7 +805,7 @@ def geojson_to_map(
     name: str = "GeoJSON",
     resolution_m: float = 1.0,
     bbox: tuple[float, float, float, float] | None = None,
-    default_height_m: float = DEFAULT_HEIGHT_M,
+    default_height_m: float | None = None,
     level_height_m: float = DEFAULT_LEVEL_HEIGHT_M,
     margin_m: float = DEFAULT_MARGIN_M,
     datum_alt_amsl_m: float = 0.0,
@@ -459,8 +826,12 @@ def geojson_to_map(
         Keep only buildings that intersect this box, and make the grid cover
         exactly the box (datum at its south-west corner). Without it the grid
         covers the buildings' bounds plus `margin_m` on every side.
-    default_height_m, level_height_m : float
-        Height of a building without a usable tag; metres per level.
+    default_height_m : float, optional
+        A fixed height for every building without a height or levels tag. By
+        default (None) it is learnt from the file, per building kind (see
+        `guess_heights`).
+    level_height_m : float
+        Metres per level.
     margin_m : float
         Open space kept around the buildings when no bbox is given.
     datum_alt_amsl_m : float
@@ -473,8 +844,9 @@ def geojson_to_map(
     Returns
     -------
     (ObstacleMap, ImportReport)
-        Heights above the datum, ground zeros, origin = (lat, lon, alt) of the
-        SW corner of cell [0, 0].
+        Heights above the datum over every cell a footprint touches, ground zeros,
+        origin = (lat, lon, alt) of the SW corner of cell [0, 0], and `guessed`
+        marking the cells whose top is a guessed height.
 
     Raises
     ------
@@ -488,26 +860,27 @@ def geojson_to_map(
     -------
     >>> city, report = geojson_to_map(read_geojson("buildings.geojson"))  # doctest: +SKIP
     >>> report.summary()  # doctest: +SKIP
-    'used 93 buildings (40 height tag, 50 levels, 3 default height; 0 building:part)'
+    'used 93 buildings (40 height tag, 50 levels, 3 guessed height; 0 building:part; ...)'
     """
     rasterio, shapely, pyproj = _geo("from-geojson")
     vres = _check_resolutions(resolution_m, vertical_resolution_m, ceiling_agl_m)
     for key, value in (("--default-height", default_height_m), ("--level-height", level_height_m)):
-        if not (math.isfinite(value) and value > 0):
+        if value is not None and not (math.isfinite(value) and value > 0):
             raise InputError(f"{key} is {value!r}; expected a number of metres > 0.")
     if not (math.isfinite(margin_m) and margin_m >= 0):
         raise InputError(f"--margin is {margin_m!r}; expected a number of metres >= 0.")
     features = _features(data, name)
-    buildings, polygons, skipped = _buildings(features, shapely, level_height_m, default_height_m)
+    buildings, found = collect_buildings(data, name=name, level_height_m=level_height_m)
+    skipped = found.skipped
 
-    if polygons == 0:
+    if found.polygons == 0 and not buildings:
         raise MapError(
             f"{name} has no Polygon or MultiPolygon features ({len(features)} features in all); "
             "expected building footprints."
         )
     if not buildings:
         raise MapError(
-            f"{name}: none of its {polygons} polygon features is a usable building "
+            f"{name}: none of its {found.polygons} polygon features is a usable building "
             "(tagged building or building:part)."
         )
     west, south, east, north = shapely.union_all([b.shape.envelope for b in buildings]).bounds
@@ -539,6 +912,9 @@ def geojson_to_map(
         datum = (lat0, lon0)
         margin = margin_m
 
+    # Learnt from the buildings the map keeps (within the bbox, if one is given).
+    buildings, guesses = guess_heights(buildings, default_height_m)
+    buildings, raised = _stack_parts(buildings)
     to_local = pyproj.Transformer.from_crs("EPSG:4326", local_frame_proj(*datum), always_xy=True)
 
     def project(lon_lat: np.ndarray) -> np.ndarray:
@@ -555,22 +931,30 @@ def geojson_to_map(
     ny, nx = _grid_shape(name, width, depth, resolution_m, vres, ceiling_agl_m)
 
     sources = Counter(b.source for b in buildings)
+    heights, from_known, centres = _rasterise(rasterio, shapely, local, ny, nx, resolution_m)
     report = ImportReport(
         used=len(buildings),
         from_height=sources["height"],
         from_levels=sources["levels"],
-        defaulted=sources["default"],
+        guessed=sources["guessed"],
         parts=sum(b.is_part for b in buildings),
         unreadable_height=sum(b.unreadable for b in buildings),
+        relations=sum(b.osm_id in found.assembled for b in buildings),
+        open_rings=found.open_rings,
+        raised_parts=raised,
         skipped=dict(skipped),
+        guesses=guesses,
+        cells=int(np.count_nonzero(heights)),
+        cells_by_centre=int(np.count_nonzero(centres)),
     )
     obstacle_map = ObstacleMap(
-        heights=_rasterise(rasterio, local, ny, nx, resolution_m),
+        heights=heights,
         resolution=resolution_m,
         vertical_resolution=vres,
         ceiling_agl=ceiling_agl_m,
         origin=(float(datum[0]), float(datum[1]), float(datum_alt_amsl_m)),
         source=name,
+        guessed=heights > from_known,
     )
     return obstacle_map, report
 

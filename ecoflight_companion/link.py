@@ -147,6 +147,11 @@ class FlightState:
     ground_speed_mps: float
     climb_mps: float
 
+    @property
+    def on_ground(self) -> bool:
+        """Landed by the vehicle's word, or (it does not say) less than 1 m above home."""
+        return self.relative_alt_m < 1.0 if self.landed is None else self.landed
+
 
 @dataclass(frozen=True)
 class TrackPoint:
@@ -323,7 +328,8 @@ class Link:
         self._texts: deque[tuple[float, str]] = deque(maxlen=50)
         self._direct = MavlinkDirectAsync(system)
         self._limit_params: dict[str, float] | None = None
-        self._raw: dict[str, dict] = {}  # the last of each RAW_RATES_HZ message, its fields
+        self._raw: dict[str, dict] = {}
+        self._raw_at: dict[str, float] = {}  # loop time each of them last arrived  # the last of each RAW_RATES_HZ message, its fields
         self._watches = [asyncio.ensure_future(self._watch_texts())] + [
             asyncio.ensure_future(self._watch_raw(name)) for name in RAW_RATES_HZ]
         # MAVSDK calls still running in executor threads: close() lets them
@@ -471,6 +477,7 @@ class Link:
                     self._raw[name] = json.loads(message.fields_json)
                 except ValueError:
                     continue
+                self._raw_at[name] = asyncio.get_running_loop().time()
         finally:
             await stream.aclose()
 
@@ -499,21 +506,38 @@ class Link:
     async def battery(self, timeout_s: float | None = None, *, fresh: bool = False) -> Battery:
         """The battery as reported (SYS_STATUS / BATTERY_STATUS).
 
+        A vehicle that sends no battery report within the timeout, or says
+        its charge is unknown (battery_remaining -1), gives None figures: an
+        unknown charge is not an empty one, nor a full one.
+
         fresh: not the last report but the next one, and preferably one with
         the charge drawn (BATTERY_STATUS), as a flight's energy needs; it falls
         back to any report if none with it comes in time.
         """
         what = "battery status (BATTERY_STATUS)"
+        asked_s = asyncio.get_running_loop().time()
         if not fresh:
-            battery = await self._latest("battery", what, timeout_s,
-                                         lambda b: not math.isnan(b.remaining_percent))
+            try:
+                battery = await self._latest(
+                    "battery", what, timeout_s,
+                    lambda b: not (math.isnan(b.remaining_percent) and math.isnan(b.voltage_v)))
+            except LinkError:
+                return Battery(None, None, None)
         else:
             try:
                 battery = await self._first(self._telemetry.subscribe_battery(), what, timeout_s,
                                             lambda b: not math.isnan(b.capacity_consumed_ah))
             except LinkError:
                 battery = await self._first(self._telemetry.subscribe_battery(), what, timeout_s)
+        if fresh:
+            # energy_consumed comes on its own subscription: wait for a report as new.
+            for _ in range(40):
+                if self._raw_at.get("BATTERY_STATUS", -math.inf) > asked_s:
+                    break
+                await asyncio.sleep(0.05)
         remaining_pct = _number(battery.remaining_percent)
+        if remaining_pct is not None and remaining_pct < 0.0:
+            remaining_pct = None  # MAVLink's -1: the vehicle does not know
         energy_hj = self._raw.get("BATTERY_STATUS", {}).get("energy_consumed", -1)
         return Battery(
             remaining_fraction=None if remaining_pct is None else remaining_pct / 100.0,
@@ -867,9 +891,9 @@ class Link:
                         current = progress
                         if on_item is not None:
                             on_item(current, count)
-                    airborne = airborne or state.landed is False
+                    airborne = airborne or not state.on_ground
                     on_last = current >= last_seq
-                    if until_landed and airborne and state.landed and not state.armed:
+                    if until_landed and airborne and state.on_ground and not state.armed:
                         if not on_last:
                             raise LinkError(
                                 f"the vehicle at {self.url} landed and disarmed at item "

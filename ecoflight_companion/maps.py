@@ -15,8 +15,9 @@ import math
 import os
 import zipfile
 import zlib
-from dataclasses import InitVar, dataclass
+from dataclasses import InitVar, dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pymap3d
@@ -26,6 +27,25 @@ from ecoflight_companion.errors import MapError, PlanInputError
 
 #: Refuse maps whose voxel lattice would exceed this many voxels.
 MAX_VOXELS = 10**9
+#: Refuse maps of more horizontal cells than this (checked from the file's headers
+#: before any grid is read: 2e8 float32 cells are 800 MB; geoimport.MAX_CELLS is the same).
+MAX_CELLS = 2 * 10**8
+#: What a scalar key may hold, (low, high) inclusive, and its unit: 1 cm is finer than
+#: any survey a flight needs and 1 km coarser than any obstacle; no multirotor flies
+#: 10 km above the ground.
+SCALAR_RANGES = {
+    "resolution": (0.01, 1000.0, "metres per cell"),
+    "vertical_resolution": (0.01, 1000.0, "metres per layer"),
+    "ceiling_agl": (0.01, 10_000.0, "metres above the ground"),
+}
+#: heights and ground, metres above the datum: the Earth's relief spans less than
+#: 20 km (Everest 8849 m, the Dead Sea shore -430 m), so a map spans less.
+ELEVATION_RANGE_M = (-10_000.0, 10_000.0)
+#: The origin's altitude, metres AMSL: the lowest dry land is -430 m, and 10 km is
+#: above any place a multirotor can take off from.
+ORIGIN_ALT_RANGE_M = (-1_000.0, 10_000.0)
+#: A scalar key's array may hold this many numbers before it is refused unread.
+_SMALL_ARRAY = 16
 DEFAULT_CEILING_AGL_M = 120.0
 
 _FLOAT_KEYS = ("resolution", "vertical_resolution", "ceiling_agl")
@@ -76,8 +96,16 @@ def validate(
         else _positive(vertical_resolution, "vertical_resolution", source)
     )
     ceiling_agl = _positive(ceiling_agl, "ceiling_agl", source)
+    for key, number in (("resolution", resolution), ("vertical_resolution", vertical_resolution),
+                        ("ceiling_agl", ceiling_agl)):
+        _in_range(number, key, source)
     heights = _grid(heights, "heights", source)
     ny, nx = heights.shape
+    if nx * ny > MAX_CELLS:
+        raise MapError(
+            f"{source}: key 'heights' has shape {heights.shape} = {nx * ny:.3g} cells, more "
+            f"than the limit of {MAX_CELLS:.0e}."
+        )
     if ground is None:
         ground = np.zeros_like(heights)
     else:
@@ -91,7 +119,9 @@ def validate(
     if nx * ny * nz > MAX_VOXELS:
         raise MapError(
             f"{source}: the map is {nx} x {ny} x {nz} = {nx * ny * nz:.3g} voxels, "
-            f"more than the limit of {MAX_VOXELS:.0e}."
+            f"more than the limit of {MAX_VOXELS:.0e} (key 'ground' up to "
+            f"{float(ground.max()):g} m plus 'ceiling_agl' {ceiling_agl:g} m in layers of "
+            f"{vertical_resolution:g} m)."
         )
     below = heights < ground
     if below.any():
@@ -100,6 +130,15 @@ def validate(
             f"{source}: key 'heights' is {heights[iy, ix]:g} at cell (ix={ix}, iy={iy}), "
             f"below the ground there ({ground[iy, ix]:g}); heights must be >= ground."
         )
+    low_m, high_m = ELEVATION_RANGE_M
+    for key, grid in (("heights", heights), ("ground", ground)):
+        outside = (grid < low_m) | (grid > high_m)
+        if outside.any():
+            iy, ix = (int(i) for i in np.argwhere(outside)[0])
+            raise MapError(
+                f"{source}: key '{key}' is {grid[iy, ix]:g} at cell (ix={ix}, iy={iy}); "
+                f"expected {low_m:g} to {high_m:g} m above the datum."
+            )
     heights.setflags(write=False)
     ground.setflags(write=False)
     return heights, resolution, ground, vertical_resolution, ceiling_agl, _origin(origin, source)
@@ -115,6 +154,23 @@ def _positive(value: object, key: str, source: str) -> float:
     if number is None or not math.isfinite(number) or number <= 0:
         raise MapError(f"{source}: key '{key}' is {_show(value)}; expected a finite number > 0.")
     return number
+
+
+def _in_range(number: float, key: str, source: str) -> float:
+    """`number` if within SCALAR_RANGES[key] (what a drone's map can mean), else MapError."""
+    low, high, unit = SCALAR_RANGES[key]
+    if not low <= number <= high:
+        raise MapError(
+            f"{source}: key '{key}' is {number:g}; expected {low:g} to {high:g} {unit}."
+        )
+    return number
+
+
+def check_scalar(value: object, key: str, source: str = "map") -> float:
+    """A scalar key ("resolution", "vertical_resolution", "ceiling_agl") checked as
+    `validate` checks it (a finite number > 0 within SCALAR_RANGES), else MapError;
+    for callers that compute with the value before a map exists."""
+    return _in_range(_positive(value, key, source), key, source)
 
 
 def _grid(value: object, key: str, source: str) -> np.ndarray:
@@ -160,7 +216,35 @@ def _origin(value: object, source: str) -> tuple[float, float, float] | None:
         raise MapError(
             f"{source}: key 'origin' has longitude {lon:g}; expected -180 to 180 degrees."
         )
+    low_m, high_m = ORIGIN_ALT_RANGE_M
+    if not low_m <= alt <= high_m:
+        raise MapError(
+            f"{source}: key 'origin' has altitude {alt:g}; expected {low_m:g} to {high_m:g} m AMSL."
+        )
     return lat, lon, alt
+
+
+def _guessed_grid(value: object, shape: tuple[int, int], source: str) -> np.ndarray:
+    """The optional `guessed` layer as a read-only bool [ny, nx] copy (None -> all False)."""
+    if value is None:
+        grid = np.zeros(shape, dtype=bool)
+    else:
+        array = np.asarray(value)
+        if array.dtype.kind not in "biu":
+            raise MapError(
+                f"{source}: key 'guessed' has dtype {array.dtype}; expected booleans (or 0/1)."
+            )
+        if array.shape != shape:
+            raise MapError(
+                f"{source}: key 'guessed' has shape {array.shape} but 'heights' has {shape}; "
+                "they must be equal."
+            )
+        if array.dtype.kind != "b" and array.size and not np.isin(array, (0, 1)).all():
+            raise MapError(f"{source}: key 'guessed' holds values other than 0 and 1; "
+                           "expected booleans.")
+        grid = array.astype(bool)  # a private copy
+    grid.setflags(write=False)
+    return grid
 
 
 def _show(value: object) -> str:
@@ -197,6 +281,10 @@ class ObstacleMap:
         it can be planned on but not turned into a mission.
     source : str, init only
         What to call the map in error messages (the file name when loaded).
+    guessed : bool [ny, nx], optional, keyword only
+        Cells whose top comes from a building of guessed height (no height or
+        levels tag; see `geoimport`); None -> all False. Kept read-only, saved
+        as the optional npz key `guessed`, read by `guessed_under`.
 
     The constructor validates (see `validate`) and keeps read-only float32
     copies of the grids.
@@ -220,6 +308,7 @@ class ObstacleMap:
     ceiling_agl: float = DEFAULT_CEILING_AGL_M
     origin: tuple[float, float, float] | None = None
     source: InitVar[str] = "map"
+    guessed: np.ndarray | None = field(default=None, kw_only=True)
 
     def __post_init__(self, source: str) -> None:
         fields = validate(
@@ -234,6 +323,7 @@ class ObstacleMap:
         names = ("heights", "resolution", "ground", "vertical_resolution", "ceiling_agl", "origin")
         for name, value in zip(names, fields):
             object.__setattr__(self, name, value)
+        object.__setattr__(self, "guessed", _guessed_grid(self.guessed, self.heights.shape, source))
 
     @property
     def nx(self) -> int:
@@ -270,7 +360,8 @@ def load(path: str | os.PathLike) -> ObstacleMap:
     ----------
     path : str or PathLike
         The .npz file: required keys `heights`, `resolution`; optional
-        `ground`, `vertical_resolution`, `ceiling_agl`, `origin`.
+        `ground`, `vertical_resolution`, `ceiling_agl`, `origin`, `guessed`
+        (bool [ny, nx]; absent -> all False).
 
     Returns
     -------
@@ -301,7 +392,12 @@ def load(path: str | os.PathLike) -> ObstacleMap:
                 if key not in headers:
                     raise MapError(f"{name}: key '{key}' is missing; an .npz map needs it.")
             _check_size_from_headers(npz, headers, name)
-            keys = (*_ARRAY_KEYS, *_FLOAT_KEYS, "origin")
+            if "guessed" in headers and headers["guessed"][0] != headers["heights"][0]:
+                raise MapError(
+                    f"{name}: key 'guessed' has shape {headers['guessed'][0]} but 'heights' has "
+                    f"{headers['heights'][0]}; they must be equal."
+                )
+            keys = (*_ARRAY_KEYS, *_FLOAT_KEYS, "origin", "guessed")
             values = {key: npz[key] for key in keys if key in headers}
     except MapError:
         raise
@@ -315,6 +411,7 @@ def load(path: str | os.PathLike) -> ObstacleMap:
         ceiling_agl=values.get("ceiling_agl", DEFAULT_CEILING_AGL_M),
         origin=values.get("origin"),
         source=name,
+        guessed=values.get("guessed"),
     )
 
 
@@ -348,24 +445,64 @@ def _headers(archive: zipfile.ZipFile, name: str) -> dict[str, tuple[tuple[int, 
 
 
 def _check_size_from_headers(npz, headers, name: str) -> None:
-    """Refuse an absurd lattice from the header shapes and scalars, before reading grids."""
-    shape = headers["heights"][0]
-    if len(shape) == 2:
-        cells = shape[0] * shape[1]
-        vres_key = "vertical_resolution" if "vertical_resolution" in headers else "resolution"
-        vres = _positive(npz[vres_key], vres_key, name)
-        ceiling = (
-            _positive(npz["ceiling_agl"], "ceiling_agl", name)
-            if "ceiling_agl" in headers
-            else DEFAULT_CEILING_AGL_M
+    """Refuse a malformed or absurd map from the .npy headers alone, before reading grids.
+
+    `heights` must be a non-empty 2-D array of numbers; the scalar keys and the
+    origin may hold only a handful of numbers; every other array (ground, any
+    further grid) must be numbers of the shape of `heights`; and the lattice
+    the shapes and scalars make is at most MAX_VOXELS voxels and MAX_CELLS
+    cells. So a header announcing gigabytes is refused without reading them.
+    """
+    shape, dtype = headers["heights"]
+    if dtype.kind not in "biuf":
+        raise MapError(f"{name}: key 'heights' has dtype {dtype}; expected numbers (float32).")
+    if len(shape) != 2 or 0 in shape:
+        raise MapError(
+            f"{name}: key 'heights' has shape {shape}; expected a non-empty 2-D array [ny, nx]."
         )
-        # Ground is not read yet; the ceiling alone gives a lower bound on the layers.
-        voxels = cells * layer_count(0.0, ceiling, vres)
-        if voxels > MAX_VOXELS:
+    for key, (other, other_dtype) in headers.items():
+        if key == "heights" or math.prod(other) <= _SMALL_ARRAY:
+            continue  # small: read, then checked with its value shown
+        if key in _FLOAT_KEYS or key == "origin":
+            expected = ("three numbers (lat_deg, lon_deg, alt_amsl_m)" if key == "origin"
+                        else "one number")
+            raise MapError(f"{name}: key '{key}' has shape {other}; expected {expected}.")
+        if other_dtype.kind not in "biuf":
             raise MapError(
-                f"{name}: key 'heights' has shape {shape}, which with the ceiling makes "
-                f"{voxels:.3g} voxels, more than the limit of {MAX_VOXELS:.0e}."
+                f"{name}: key '{key}' has dtype {other_dtype}; expected numbers (float32)."
             )
+        if other != shape:
+            raise MapError(
+                f"{name}: key '{key}' has shape {other} but 'heights' has {shape}; "
+                "they must be equal."
+            )
+    cells = shape[0] * shape[1]
+    vres_key = "vertical_resolution" if "vertical_resolution" in headers else "resolution"
+    vres = _positive(npz[vres_key], vres_key, name)
+    ceiling = (
+        _positive(npz["ceiling_agl"], "ceiling_agl", name)
+        if "ceiling_agl" in headers
+        else DEFAULT_CEILING_AGL_M
+    )
+    for key, number in ((vres_key, vres), ("ceiling_agl", ceiling)):
+        if number > SCALAR_RANGES[key][1]:
+            _in_range(number, key, name)  # a 1e308 m ceiling is refused as such
+    # Ground is not read yet; the ceiling alone gives a lower bound on the layers.
+    # In floats: a layer of 1e-310 m must not overflow.
+    per_column = ceiling / vres
+    voxels = cells * max(1.0, float(math.ceil(per_column))) if per_column < 1e300 else math.inf
+    if voxels > MAX_VOXELS:
+        count = f"{voxels:.3g}" if math.isfinite(voxels) else "an unbounded number of"
+        raise MapError(
+            f"{name}: key 'heights' has shape {shape}, which with the ceiling makes "
+            f"{count} voxels, more than the limit of {MAX_VOXELS:.0e} (ceiling_agl "
+            f"{ceiling:g} m, {vres_key} {vres:g} m)."
+        )
+    if cells > MAX_CELLS:
+        raise MapError(
+            f"{name}: key 'heights' has shape {shape} = {cells:.3g} cells, more than the "
+            f"limit of {MAX_CELLS:.0e}."
+        )
 
 
 def save(obstacle_map: ObstacleMap, path: str | os.PathLike) -> None:
@@ -396,6 +533,8 @@ def save(obstacle_map: ObstacleMap, path: str | os.PathLike) -> None:
     }
     if m.origin is not None:
         arrays["origin"] = np.array(m.origin, dtype=np.float64)
+    if m.guessed.any():  # optional: a map without guessed heights stays as it always was
+        arrays["guessed"] = m.guessed
     try:
         # Through a file object so NumPy does not append ".npz" to the name.
         with open(path, "wb") as stream:
@@ -641,6 +780,96 @@ def ground_at(obstacle_map: ObstacleMap, x, y):
         )
     ground = m.ground[iy, ix].astype(np.float64)
     return float(ground) if ground.ndim == 0 else ground
+
+
+class GuessedUnder(NamedTuple):
+    """What a flight passes over whose height was guessed (see `guessed_under`)."""
+
+    buildings: int  # groups of adjacent guessed cells (8-connected) the path crosses
+    lowest_clearance_m: float | None  # least height of the path above their tops; None if none
+
+
+def _cells_crossed(obstacle_map: ObstacleMap, points: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Every cell (ix, iy) whose square a polyline passes through (a segment of positive
+    length inside it, or a lone point in it), with the lowest z of the polyline there."""
+    res = obstacle_map.resolution
+    cells_x, cells_y, lows = [], [], []
+    if len(points) == 1:
+        points = np.vstack([points, points])
+    for p0, p1 in zip(points[:-1], points[1:]):
+        d = p1 - p0
+        # The parameters where the segment crosses a grid line, and its two ends.
+        ts = [np.array([0.0, 1.0])]
+        for axis in (0, 1):
+            if d[axis] != 0.0:
+                lo, hi = sorted((p0[axis] / res, p1[axis] / res))
+                lines = np.arange(math.ceil(lo), math.floor(hi) + 1) * res
+                ts.append((lines - p0[axis]) / d[axis])
+        t = np.unique(np.clip(np.concatenate(ts), 0.0, 1.0))
+        if len(t) == 1:  # a point: the cell it is in
+            t = np.array([0.0, 0.0])
+        # Each interval between crossings lies in one cell: the one holding its middle.
+        centre = p0 + ((t[:-1] + t[1:]) / 2)[:, None] * d
+        cells_x.append(np.floor(centre[:, 0] / res).astype(np.int64))
+        cells_y.append(np.floor(centre[:, 1] / res).astype(np.int64))
+        z = p0[2] + t * d[2]
+        lows.append(np.minimum(z[:-1], z[1:]))  # z is linear along the interval
+    return np.concatenate(cells_x), np.concatenate(cells_y), np.concatenate(lows)
+
+
+def guessed_under(obstacle_map: ObstacleMap, points_m) -> GuessedUnder:
+    """How many buildings of guessed height a flight passes over, and at what clearance.
+
+    Parameters
+    ----------
+    obstacle_map : ObstacleMap
+        Its `guessed` layer marks the cells whose top is a guess.
+    points_m : float [N, 3]
+        The flight as a polyline in the map's ENU metres (waypoints, N >= 1).
+
+    Returns
+    -------
+    GuessedUnder(buildings, lowest_clearance_m)
+        `buildings`: groups of adjacent (8-connected) guessed cells whose squares the
+        polyline passes through, so a terrace of guessed houses counts once;
+        `lowest_clearance_m`: the least height of the polyline above the top of any
+        of those cells (None when it crosses none). Cells outside the map are ignored.
+
+    Raises
+    ------
+    PlanInputError
+        If `points_m` is not a non-empty [N, 3] array of finite numbers.
+
+    Example
+    -------
+    >>> h = np.array([[0, 10, 10, 0]], np.float32)
+    >>> m = ObstacleMap(h, 1.0, guessed=h > 0)
+    >>> guessed_under(m, [(0.5, 0.5, 15.0), (3.5, 0.5, 12.0)])
+    GuessedUnder(buildings=1, lowest_clearance_m=2.5)
+    """
+    try:
+        points = np.array(points_m, dtype=np.float64)
+    except (TypeError, ValueError):
+        points = np.empty((0, 0))
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0 \
+            or not np.isfinite(points).all():
+        raise PlanInputError(
+            f"guessed_under: points_m has shape {points.shape}; expected finite [N, 3] metres "
+            "(N >= 1)."
+        )
+    m = obstacle_map
+    if not m.guessed.any():
+        return GuessedUnder(0, None)
+    ix, iy, low = _cells_crossed(m, points)
+    inside = (ix >= 0) & (ix < m.nx) & (iy >= 0) & (iy < m.ny)
+    ix, iy, low = ix[inside], iy[inside], low[inside]
+    over = m.guessed[iy, ix]
+    if not over.any():
+        return GuessedUnder(0, None)
+    labels, _ = ndimage.label(m.guessed, structure=np.ones((3, 3), dtype=bool))
+    groups = np.unique(labels[iy[over], ix[over]])
+    clearance = low[over] - m.heights[iy[over], ix[over]].astype(np.float64)
+    return GuessedUnder(int(len(groups)), float(clearance.min()))
 
 
 # --------------------------------------------------------------------------- density, cities

@@ -37,8 +37,10 @@ Example
 from __future__ import annotations
 
 import asyncio
+import signal
+import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -52,6 +54,7 @@ from ecoflight_companion.energy import (
     BatteryReport,
     DroneProfile,
     EnergyModel,
+    RotorcraftModel,
     battery_check,
     default_profile,
     energy_model,
@@ -59,15 +62,36 @@ from ecoflight_companion.energy import (
 )
 from ecoflight_companion.errors import (
     InsufficientBattery,
+    Interrupted,
     MapError,
     LinkError,
     PlanInputError,
     VerificationError,
 )
-from ecoflight_companion.mission import Mission, build_mission, resequence, summarize
-from ecoflight_companion.missionfiles import default_mission_path, write_plan, write_waypoints
+from ecoflight_companion.mission import (
+    Mission,
+    MissionItem,
+    build_mission,
+    resequence,
+    summarize,
+)
+from ecoflight_companion.missionfiles import write_plan, write_waypoints
 from ecoflight_companion.planning import PlanResult, check_speed, make_problem, plan
-from ecoflight_companion.vehicle_limits import VehicleLimits, limited_profile, vehicle_limits
+from ecoflight_companion.upload_intent import (
+    Intent,
+    clear_intent,
+    intent_path,
+    pending_intents,
+    read_intent,
+    write_intent,
+)
+from ecoflight_companion.flight_model import DEFAULT_ACCEPTANCE_M, FlightEstimate, mission_flight
+from ecoflight_companion.vehicle_limits import (
+    VehicleLimits,
+    limited_profile,
+    profile_limits,
+    vehicle_limits,
+)
 
 _EDGE_M = 1e-6  # positions this close outside the map's edge count as on it
 DEFAULT_OUT_DIR = Path("missions")
@@ -192,18 +216,24 @@ def _noop(step: Step) -> None:
 def output_paths(request: UploadRequest) -> tuple[Path, Path, Path]:
     """The .plan, .waypoints and backup .plan to write for one run.
 
-    `request.out` is a directory (a fresh name from the map, goal and time,
-    `missionfiles.default_mission_path`), or a file name ending in .plan or
-    .waypoints whose stem names the three files.
+    `request.out` is a directory, or a file name ending in .plan or .waypoints
+    whose name before that extension (dots and all: ``route_v1.2.plan``) names
+    the three files (`missionfiles.mission_file_names`). In a directory the
+    name is fresh, from the map, the goal (every digit) and the time: none of
+    the three files exists, and the .plan is created empty at once so that no
+    other run takes the name (`missionfiles.reserve_mission_path`). Whether an
+    explicit file may be replaced is the caller's to decide (ecoflight-upload
+    refuses an existing one without --overwrite before it connects).
     """
+    from ecoflight_companion import missionfiles
+
     out = Path(request.out)
     if out.suffix in (".plan", ".waypoints"):
-        base = out.with_suffix("")
-    else:
-        base = default_mission_path(out, request.map_path, request.goal_m,
-                                    datetime.now(timezone.utc)).with_suffix("")
-    return (base.with_suffix(".plan"), base.with_suffix(".waypoints"),
-            base.with_name(base.name + ".backup.plan"))
+        return missionfiles.mission_file_names(out)
+    plan_path = missionfiles.reserve_mission_path(
+        out, request.map_path, request.goal_m, datetime.now(timezone.utc),
+        companions=(".waypoints", ".backup.plan"))
+    return missionfiles.mission_file_names(plan_path)
 
 
 def height_m(obstacle_map: maps.ObstacleMap, home: tuple[float, float, float],
@@ -247,33 +277,58 @@ def start_from_vehicle(
     z = height_m(obstacle_map, state.home, state.relative_alt_m)
     on_ground = state.on_ground
     if on_ground:
-        # Take-off brings the vehicle straight up to the lowest layer it may fly in.
+        # Take-off brings the vehicle straight up above home (the mission's NAV_TAKEOFF),
+        # to the lowest layer it may fly in. Home, not the position: the two are separate
+        # GPS readings (PX4 SIH's differ by decimetres), and the path must start over home.
+        home_x, home_y, _ = maps.geodetic_to_enu(obstacle_map, *state.home)
+        if 0.0 <= home_x < width_m and 0.0 <= home_y < depth_m:
+            x, y = home_x, home_y
         ix, iy, _ = maps.enu_to_cell(obstacle_map, x, y, 0.0)
         iz = int(occ.min_free_iz[iy, ix])
         z = maps.cell_to_enu(obstacle_map, ix, iy, iz)[2]
     return (float(x), float(y), float(z)), on_ground
 
 
-def flown_path_m(obstacle_map: maps.ObstacleMap, waypoints_m: np.ndarray,
-                 home: tuple[float, float, float], *, on_ground: bool, end: str) -> np.ndarray:
-    """The polyline the vehicle really flies: the planned waypoints plus the vertical
-    take-off from the ground and the landing (or the return home for "rtl"), so the
-    energy and the battery check cover the whole mission.
+def mission_flight_of(obstacle_map: maps.ObstacleMap, model: EnergyModel,
+                      waypoints_m: np.ndarray, cruise_speed_mps: float,
+                      home: tuple[float, float, float], limits: VehicleLimits, *,
+                      on_ground: bool, end: str,
+                      wind: tuple[float, float] = (0.0, 0.0)) -> FlightEstimate:
+    """How the vehicle will fly the mission of `waypoints_m` (`flight_model`): with its
+    take-off from the ground, and its landing at the goal or (for "rtl") its return.
 
-    RTL is taken as a straight line home at the last waypoint's height (the
-    autopilot's own return altitude and route are not known here).
+    RTL is taken as a straight line home at the last waypoint's height, then
+    the landing (the autopilot's own return altitude and route are not known
+    here).
     """
-    points = [np.asarray(waypoints_m, dtype=np.float64)]
-    first, last = points[0][0], points[0][-1]
-    if on_ground:
-        points.insert(0, [[first[0], first[1], maps.ground_at(obstacle_map, first[0], first[1])]])
-    if end == "land":
-        points.append([[last[0], last[1], maps.ground_at(obstacle_map, last[0], last[1])]])
-    elif end == "rtl":
+    points = np.asarray(waypoints_m, dtype=np.float64)
+    first, last = points[0], points[-1]
+    if end == "rtl":
         home_x, home_y, _ = maps.geodetic_to_enu(obstacle_map, *home)
-        points.append([[home_x, home_y, last[2]],
-                       [home_x, home_y, maps.ground_at(obstacle_map, home_x, home_y)]])
-    return np.concatenate(points)
+        points = np.concatenate([points, [[home_x, home_y, last[2]]]])
+    land_xy = points[-1][:2]
+    return mission_flight(
+        points, cruise_speed_mps, limits, model, wind,
+        takeoff_from_z_m=float(maps.ground_at(obstacle_map, first[0], first[1]))
+        if on_ground else None,
+        land_to_z_m=float(maps.ground_at(obstacle_map, *land_xy)) if end != "loiter" else None)
+
+
+@contextmanager
+def _signals_deferred(enabled: bool) -> Iterator[list[signal.Signals]]:
+    """Hold SIGINT/SIGTERM while the body runs; the list says which arrived."""
+    caught: list[signal.Signals] = []
+    if not enabled or threading.current_thread() is not threading.main_thread():
+        yield caught
+        return
+    loop = asyncio.get_running_loop()
+    for number in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(number, caught.append, number)
+    try:
+        yield caught
+    finally:
+        for number in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(number)
 
 
 class _Clock:
@@ -295,7 +350,7 @@ class _Clock:
 class Prepared:
     """A planned mission, ready to deliver: what `prepare` computes from the vehicle's state.
 
-    energy_j and duration_s are those of the flown mission (`flown_path_m`:
+    energy_j and duration_s are those of the flown mission (`mission_flight_of`:
     take-off, path, landing or return), at the plan's cruise speed. limits
     are the vehicle's (its parameters, else the profile's) that the plan kept
     within; warnings say where a request was bent to fit them.
@@ -361,39 +416,58 @@ def prepare(obstacle_map: maps.ObstacleMap, profile: DroneProfile,
                                                 state)
     else:
         start_m, on_ground = request.start_m, state.on_ground
+    # Corners are cut by the vehicle's own acceptance radius (ArduCopter WPNAV_RADIUS).
     planned = plan(obstacle_map, start_m, request.goal_m, model, speed=speed,
-                   wind=request.wind)
+                   wind=request.wind,
+                   acceptance_radius_m=max(limits.acceptance_radius_m or 0.0,
+                                           DEFAULT_ACCEPTANCE_M))
     mission = mission_for_plan(obstacle_map, model, planned, state.home, on_ground=on_ground,
-                               end=request.end, flavour=state.flavour, wind=request.wind)
+                               end=request.end, flavour=state.flavour, wind=request.wind,
+                               limits=limits)
+    crossed = maps.guessed_under(obstacle_map, planned.waypoints_m)
+    if crossed.buildings:
+        # An OSM import guessed these heights: the clearance over them is a guess too.
+        warnings.append(f"the route passes over {crossed.buildings} buildings of guessed "
+                        f"height, lowest clearance {crossed.lowest_clearance_m:.1f} m")
     return Prepared(start_m, on_ground, planned, mission, mission.summary.energy_j,
                     mission.summary.duration_s, limits, tuple(warnings))
 
 
 def mission_for_plan(obstacle_map: maps.ObstacleMap, model: EnergyModel, planned: PlanResult,
                      home: tuple[float, float, float], *, on_ground: bool, end: str,
-                     flavour: str, wind: tuple[float, float] = (0.0, 0.0)) -> Mission:
+                     flavour: str, wind: tuple[float, float] = (0.0, 0.0),
+                     limits: VehicleLimits | None = None) -> Mission:
     """The mission that flies `planned` from `home`, its summary costed as flown.
 
-    The summary's energy and duration are those of `flown_path_m` (take-off,
-    path, landing or return) at the plan's cruise speed, not of the path alone.
+    The summary's energy and duration are those of the flight the autopilot
+    will make of it (`mission_flight_of`: take-off, legs with their speed
+    changes and corners, landing or return), within `limits` (the vehicle's;
+    default: the profile's), not of the path at constant speed.
 
     Raises
     ------
     MissionError
         The path cannot become a mission (e.g. home on a rooftop).
     """
-    flown_m = flown_path_m(obstacle_map, planned.waypoints_m, home, on_ground=on_ground, end=end)
+    limits = profile_limits(model.profile) if limits is None else limits
+    # A mission's figures are joules and seconds whatever the planner was costed with
+    # (the paper model's "energy" is not one): the rotorcraft model flies it.
+    flyer = model if isinstance(model, RotorcraftModel) else RotorcraftModel(model.profile)
+    flight = mission_flight_of(obstacle_map, flyer, planned.waypoints_m,
+                               planned.cruise_speed_mps, home, limits, on_ground=on_ground,
+                               end=end, wind=wind)
     return build_mission(
         planned.waypoints_m, obstacle_map, home, planned.cruise_speed_mps,
         on_ground=on_ground, end=end, flavour=flavour,
-        energy_j=model.path_energy_j(flown_m, planned.cruise_speed_mps, wind),
-        duration_s=model.path_duration_s(flown_m, planned.cruise_speed_mps, wind),
+        acceptance_radius_m=limits.acceptance_radius_m or DEFAULT_ACCEPTANCE_M,
+        energy_j=flight.energy_j, duration_s=flight.duration_s,
     )
 
 
 async def deliver(vehicle: mavlink.Link, prepared: Prepared, state: mavlink.VehicleState,
                   profile: DroneProfile, request: UploadRequest, progress: Progress = _noop,
-                  *, timings_s: dict[str, float] | None = None) -> UploadResult:
+                  *, timings_s: dict[str, float] | None = None,
+                  defer_signals: bool = True) -> UploadResult:
     """Write the mission's files, check the battery, back up, upload, verify (or restore).
 
     Parameters
@@ -410,6 +484,10 @@ async def deliver(vehicle: mavlink.Link, prepared: Prepared, state: mavlink.Vehi
     progress : callable(Step)
     timings_s : dict, optional
         Timings so far (seconds by step), carried into the result.
+    defer_signals : bool
+        Hold SIGINT and SIGTERM during the transfer (main thread only): the
+        upload, read-back and any restore finish first, then Interrupted is
+        raised. A program with its own handlers (the daemon) passes False.
 
     Returns
     -------
@@ -422,6 +500,9 @@ async def deliver(vehicle: mavlink.Link, prepared: Prepared, state: mavlink.Vehi
         Unless request.force; the files are written first, nothing is uploaded.
     LinkError, VerificationError
         After the restore attempt; the message says how it went and names the files.
+    Interrupted
+        SIGINT/SIGTERM arrived during a verified transfer (a failed one raises
+        its own error, which says how the restore went).
     """
     clock = _Clock(timings_s)
     plan_path, waypoints_path, backup_path = output_paths(request)
@@ -446,7 +527,19 @@ async def deliver(vehicle: mavlink.Link, prepared: Prepared, state: mavlink.Vehi
         if request.dry_run:
             result.warnings.append("dry run: nothing was uploaded")
             return result
-        await _upload_and_verify(vehicle, prepared.mission, previous, request, result, progress)
+        # Durably, before the first item: whatever stops the transfer, the next start
+        # knows what the vehicle may hold (ArduPilot writes items as they arrive).
+        write_intent(intent_path(plan_path), Intent(
+            url=request.url, flavour=state.flavour, new_items=prepared.mission.items,
+            previous_items=tuple(previous), new_plan=str(plan_path),
+            previous_plan=str(backup_path)))
+        with _signals_deferred(defer_signals) as caught:
+            await _upload_and_verify(vehicle, prepared.mission, previous, request, result,
+                                     progress)
+        if caught:
+            raise Interrupted(f"interrupted ({caught[0].name}) during the upload, which was "
+                              f"finished first: the vehicle holds the new mission, verified "
+                              f"({plan_path}).")
     return result
 
 
@@ -510,6 +603,11 @@ async def upload(request: UploadRequest, progress: Progress = _noop) -> UploadRe
             state = await vehicle.state()
         progress(Step("vehicle", f"{state.flavour} at {request.url}, home "
                                  f"{state.home[0]:.6f}, {state.home[1]:.6f}"))
+        out = Path(request.out)
+        repaired = await repair_interrupted(
+            vehicle, out.parent if out.suffix in (".plan", ".waypoints") else out,
+            timeout_s=request.timeout_s, restore_timeout_s=request.restore_timeout_s,
+            progress=progress)
         with clock.measure("planning"):
             prepared = prepare(obstacle_map, profile, state, request)
         progress(Step("plan", f"planned {prepared.plan.length_m:.0f} m, "
@@ -517,6 +615,7 @@ async def upload(request: UploadRequest, progress: Progress = _noop) -> UploadRe
                               f"{prepared.plan.cruise_speed_mps:.1f} m/s"))
         result = await deliver(vehicle, prepared, state, profile, request, progress,
                                timings_s=clock.timings_s)
+        result.warnings[:0] = repaired
         if request.start_mission and not request.dry_run:
             await _follow_flight(vehicle, request, result, profile, progress)
     return result
@@ -524,11 +623,21 @@ async def upload(request: UploadRequest, progress: Progress = _noop) -> UploadRe
 
 def _battery(energy_j: float, profile: DroneProfile, battery: mavlink.Battery,
              request: UploadRequest, result: UploadResult) -> BatteryReport | None:
-    """The battery check against the vehicle's charge; None if it had to be skipped."""
+    """The battery check against the vehicle's charge; None if it had to be skipped.
+
+    An unknown charge (no battery report, or battery_remaining -1) is refused
+    as InsufficientBattery unless `force`: it may be anything.
+    """
     charge = battery.remaining_fraction
     if charge is None:
-        result.warnings.append("the vehicle does not report its charge: assumed full")
-        charge = 1.0
+        sentence = (f"the vehicle at {request.url} does not report its battery charge (no "
+                    "battery message, or 'unknown'), so the mission's "
+                    f"{energy_j / 3600.0:.2f} Wh cannot be checked against it")
+        if not request.force:
+            raise InsufficientBattery(f"{sentence}; nothing was uploaded (give --force to fly "
+                                      f"anyway), the mission is in {result.plan_path}.")
+        result.warnings.append(f"forced past the battery check: {sentence}")
+        return None
     try:
         return battery_check(energy_j, profile, charge_fraction=min(max(charge, 0.0), 1.0),
                              reserve_pct=request.reserve_pct)
@@ -539,6 +648,48 @@ def _battery(energy_j: float, profile: DroneProfile, battery: mavlink.Battery,
                 f"{result.plan_path}.") from None
         result.warnings.append(f"forced past the battery check: {error}")
         return None
+
+
+async def repair_interrupted(vehicle: mavlink.Link, directory: Path, *, timeout_s: float,
+                             restore_timeout_s: float = 30.0,
+                             progress: Progress = _noop) -> list[str]:
+    """Find uploads to this vehicle that did not finish (their records in `directory`),
+    and leave the vehicle holding a known mission: the new one if it got it whole, else
+    its previous one, put back and verified. Returns a sentence per record.
+
+    Raises
+    ------
+    LinkError
+        The vehicle holds neither and the previous mission could not be put
+        back (the record stays for the next try).
+    """
+    said = []
+    for path in pending_intents(directory):
+        intent = read_intent(path)
+        if intent.flavour != vehicle.flavour:
+            continue  # another vehicle's
+        held = await vehicle.download_mission()
+        if not mavlink.compare_missions(intent.new_items, held, vehicle.flavour):
+            sentence = (f"an earlier upload was cut short after it completed: the vehicle "
+                        f"holds its mission ({intent.new_plan})")
+        elif not mavlink.compare_missions(intent.previous_items, held, vehicle.flavour):
+            sentence = (f"an earlier upload was cut short before it changed anything: the "
+                        f"vehicle holds its previous mission ({intent.previous_plan})")
+        else:
+            progress(Step("repair", f"an earlier upload ({intent.new_plan}) was cut short "
+                                    f"and left a mixed mission on the vehicle"))
+            put_back, how = await _restore(vehicle, intent.previous_items, timeout_s,
+                                           restore_timeout_s, progress)
+            if not put_back:
+                raise LinkError(f"an earlier upload ({intent.new_plan}) was cut short and left "
+                                f"a mixed mission on the vehicle at {vehicle.url}; {how}; the "
+                                f"record {path} stays for the next try.")
+            sentence = (f"an earlier upload ({intent.new_plan}) was cut short and left a mixed "
+                        f"mission; {how} ({intent.previous_plan})")
+        clear_intent(path)
+        progress(Step("repair", sentence))
+        said.append(sentence)
+    return said
 
 
 async def _upload_and_verify(vehicle: mavlink.Link, mission: Mission, previous: list,
@@ -559,28 +710,37 @@ async def _upload_and_verify(vehicle: mavlink.Link, mission: Mission, previous: 
     else:
         if not differences:
             result.verified = True
+            clear_intent(intent_path(result.plan_path))
             progress(Step("verify", f"verified: the vehicle holds the {len(mission.items)} items"))
             return
         failure = VerificationError(
             f"the mission read back from {request.url} differs from the one sent "
             f"({'; '.join(differences[:3])})")
-    restored = await _restore(vehicle, previous, request, progress)
+    put_back, restored = await _restore(vehicle, previous, request.timeout_s,
+                                        request.restore_timeout_s, progress)
+    if put_back:
+        clear_intent(intent_path(result.plan_path))
+    else:
+        restored += (f" (the upload record {intent_path(result.plan_path)} stays: the next "
+                     "start of ecoflight-upload or the daemon puts a known mission back)")
     files = f"the new mission is in {result.plan_path}, the previous one in {result.backup_path}"
     raise type(failure)(f"{str(failure).rstrip('.')}; {restored}; {files}.")
 
 
-async def _restore(vehicle: mavlink.Link, previous: list, request: UploadRequest,
-                   progress: Progress) -> str:
-    """Put `previous` back on the vehicle, retrying while the link is silent; says how it went."""
+async def _restore(vehicle: mavlink.Link, previous: Sequence[MissionItem], timeout_s: float,
+                   restore_timeout_s: float, progress: Progress) -> tuple[bool, str]:
+    """Put `previous` back on the vehicle, retrying while the link is silent (each try
+    waits at most `timeout_s`, all of them `restore_timeout_s`): whether the vehicle
+    holds it now, and a sentence saying how it went."""
     progress(Step("restore", f"putting the previous mission ({len(previous)} items) back"))
-    deadline = time.monotonic() + request.restore_timeout_s
-    attempt_timeout_s = min(request.timeout_s, 5.0)
+    deadline = time.monotonic() + restore_timeout_s
+    attempt_timeout_s = min(timeout_s, 5.0)
     while True:
         try:
             # One try per pass: this loop is the retry, bounded by the deadline.
             held = await vehicle.download_mission(attempt_timeout_s, attempts=1)
             if not mavlink.compare_missions(previous, held, vehicle.flavour):
-                return "the vehicle holds its previous mission"
+                return True, "the vehicle holds its previous mission"
             if previous:
                 # As downloaded, the current flag may sit anywhere or nowhere; an upload
                 # needs it on exactly one item (MAVSDK: CURRENT_INVALID otherwise).
@@ -590,12 +750,12 @@ async def _restore(vehicle: mavlink.Link, previous: list, request: UploadRequest
                 await vehicle.clear_mission(attempt_timeout_s)
             held = await vehicle.download_mission(attempt_timeout_s, attempts=1)
             if not mavlink.compare_missions(previous, held, vehicle.flavour):
-                return "the previous mission was put back and verified"
+                return True, "the previous mission was put back and verified"
         except LinkError:
             pass  # silent or busy: try again until the deadline
         if time.monotonic() >= deadline:
-            return (f"the previous mission could NOT be put back within "
-                    f"{request.restore_timeout_s:g} s")
+            return False, (f"the previous mission could NOT be put back within "
+                           f"{restore_timeout_s:g} s")
         await asyncio.sleep(0.5)
 
 
@@ -656,7 +816,8 @@ def run(request: UploadRequest, progress: Progress = _noop) -> UploadResult:
 
 __all__ = [
     "UploadRequest", "UploadResult", "Prepared", "Step", "Progress", "prepare", "deliver",
+    "repair_interrupted",
     "upload", "run",
-    "output_paths", "height_m", "start_from_vehicle", "flown_path_m", "flight_energy_j", "cruise_speed_mps",
+    "output_paths", "height_m", "start_from_vehicle", "mission_flight_of", "flight_energy_j", "cruise_speed_mps",
     "DEFAULT_OUT_DIR",
 ]

@@ -15,10 +15,11 @@ cruise speed              ANGLE_MAX (lean limit, see below)  MPC_XY_VEL_MAX, MPC
 climb rate                WPNAV_SPEED_UP                     MPC_Z_V_AUTO_UP (MPC_Z_VEL_MAX_UP)
 descent rate              WPNAV_SPEED_DN                     MPC_Z_V_AUTO_DN (MPC_Z_VEL_MAX_DN)
 acceleration              WPNAV_ACCEL                        MPC_ACC_HOR
+jerk                      WPNAV_JERK                         MPC_JERK_AUTO
 waypoint radius           WPNAV_RADIUS                       NAV_ACC_RAD
-landing                   LAND_SPEED below LAND_ALT_LOW,     MPC_LAND_SPEED
-                          LAND_SPEED_HIGH (0: WPNAV_SPEED_DN)
-                          above it
+landing                   LAND_SPEED below LAND_ALT_LOW,     MPC_LAND_SPEED below
+                          LAND_SPEED_HIGH (0: WPNAV_SPEED_DN) MPC_LAND_ALT2, slowing
+                          above it                           to it from MPC_LAND_ALT1
 ========================  =================================  ==============================
 
 ArduCopter takes a DO_CHANGE_SPEED above WPNAV_SPEED as it is (AC_WPNav
@@ -30,7 +31,8 @@ v = sqrt(2 W tan(theta_max) / (rho Cd A)). With ArduPilot SITL's default
 quad (profiles/arducopter-sitl.toml, Cd A fitted to its frame model) and
 ANGLE_MAX = 30 deg that is 10.3 m/s, the 10.0-10.3 m/s it was seen to cruise
 at when asked for 12. PX4 flies the mission speed up to MPC_XY_VEL_MAX, and
-tilts at most MPC_TILTMAX_AIR.
+tilts at most MPC_TILTMAX_AIR: PX4 SIH's quad (1 kg, linear drag SIH_KDV
+1 N/(m/s)) at 45 deg cruises at 9.8 m/s, which profiles/px4-sih.toml plans with.
 
 This module is pure: parameter values in (as the autopilot reports them,
 in its own units), limits out.
@@ -57,11 +59,11 @@ from ecoflight_companion.energy import DroneProfile
 
 #: The parameters each flavour is asked for (names as the autopilot spells them).
 ARDUPILOT_PARAMS = ("ANGLE_MAX", "WPNAV_SPEED", "WPNAV_SPEED_UP", "WPNAV_SPEED_DN",
-                    "WPNAV_ACCEL", "WPNAV_RADIUS", "LAND_SPEED", "LAND_SPEED_HIGH",
-                    "LAND_ALT_LOW")
+                    "WPNAV_ACCEL", "WPNAV_JERK", "WPNAV_RADIUS", "LAND_SPEED",
+                    "LAND_SPEED_HIGH", "LAND_ALT_LOW")
 PX4_PARAMS = ("MPC_XY_VEL_MAX", "MPC_XY_CRUISE", "MPC_TILTMAX_AIR", "MPC_Z_V_AUTO_UP",
               "MPC_Z_V_AUTO_DN", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_LAND_SPEED",
-              "MPC_ACC_HOR", "NAV_ACC_RAD")
+              "MPC_LAND_ALT1", "MPC_LAND_ALT2", "MPC_ACC_HOR", "MPC_JERK_AUTO", "NAV_ACC_RAD")
 PARAMS = {"ardupilot": ARDUPILOT_PARAMS, "px4": PX4_PARAMS}
 PROFILE = "profile"  # the name of the source when the vehicle did not say
 
@@ -83,10 +85,14 @@ class VehicleLimits:
     max_descent_mps: float
     descent_limited_by: str
     accel_mps2: float | None = None
+    jerk_mps3: float | None = None
     acceptance_radius_m: float | None = None
     land_speed_mps: float | None = None
     land_alt_low_m: float | None = None
     land_speed_high_mps: float | None = None
+    #: Where the landing starts slowing from the high to the low speed (PX4
+    #: MPC_LAND_ALT1); None: at land_alt_low_m, in one step (ArduCopter).
+    land_alt_slow_m: float | None = None
 
     def as_dict(self) -> dict:
         """JSON-ready, for summaries."""
@@ -142,6 +148,7 @@ def ardupilot_limits(params: Mapping[str, float], profile: DroneProfile) -> Vehi
     return VehicleLimits(
         *speed, *up, *down,
         accel_mps2=_given(params, "WPNAV_ACCEL", 0.01),
+        jerk_mps3=_given(params, "WPNAV_JERK"),  # m/s^3 already
         acceptance_radius_m=_given(params, "WPNAV_RADIUS", 0.01),
         land_speed_mps=_given(params, "LAND_SPEED", 0.01),
         land_alt_low_m=_given(params, "LAND_ALT_LOW", 0.01),
@@ -168,8 +175,14 @@ def px4_limits(params: Mapping[str, float], profile: DroneProfile) -> VehicleLim
         *_tightest(profile.max_climb_mps, climb),
         *_tightest(profile.max_descent_mps, descent),
         accel_mps2=_given(params, "MPC_ACC_HOR"),
+        jerk_mps3=_given(params, "MPC_JERK_AUTO"),
         acceptance_radius_m=_given(params, "NAV_ACC_RAD"),
         land_speed_mps=_given(params, "MPC_LAND_SPEED"),
+        # PX4 slows from its descent speed at MPC_LAND_ALT1 to MPC_LAND_SPEED at
+        # MPC_LAND_ALT2, and lands at that below.
+        land_alt_low_m=_given(params, "MPC_LAND_ALT2"),
+        land_alt_slow_m=_given(params, "MPC_LAND_ALT1"),
+        land_speed_high_mps=_tightest(profile.max_descent_mps, descent)[0],
     )
 
 

@@ -91,7 +91,8 @@ def main() -> int:
     try:
         command = [*program("ecoflight-upload", "ecoflight_companion.cli.upload"),
                    "--map", str(CITY), "--goal", f"{goal_x:g},{goal_y:g},{goal_z:g}",
-                   "--connect", f"udpin://127.0.0.1:{port}", "--out", str(OUT)]
+                   "--connect", f"udpin://127.0.0.1:{port}", "--out", str(OUT),
+                   "--overwrite"]  # each demo replaces the last one's files
         print("$", " ".join(Path(c).name if i == 0 else c for i, c in enumerate(command)))
         code = subprocess.call(command)
     finally:

@@ -1,38 +1,52 @@
 """sitl-mock: run the mock autopilot until SIGTERM or SIGINT."""
 
+import argparse
 import signal
 import sys
 from collections.abc import Sequence
 
-from ecoflight_companion.cli.common import ArgumentParser, parse_triple, run
-from ecoflight_companion.errors import InputError
 from sitl_mock.autopilot import DEFAULT_HOME, MockAutopilot
-from sitl_mock.faults import Address, Faults
+from sitl_mock.cli import ArgumentParser, parse_assignment, parse_endpoint, parse_position, run
+from sitl_mock.faults import Faults
 from sitl_mock.flavours import FLAVOURS
 
+_DESCRIPTION = """\
+A mock PX4/ArduPilot autopilot on UDP: it sends MAVLink 2 to --out (where MAVSDK
+or a ground station listens, e.g. udpin://0.0.0.0:14540) and answers whoever talks
+back, until killed (SIGTERM/SIGINT). It stands alone (no ecoflight_companion code).
 
-def parse_endpoint(text: str) -> Address:
-    """'udp:HOST:PORT' (or 'udpout:HOST:PORT', 'HOST:PORT') -> (host, port)."""
-    parts = text.split(":")
-    if parts[0] in ("udp", "udpout"):
-        parts = parts[1:]
-    try:
-        host, port_text = parts
-        port = int(port_text)
-    except ValueError:
-        port = -1
-    if not 0 < port < 65536 or not host:
-        raise InputError(f"--out takes udp:HOST:PORT with a port 1..65535, got {text!r}.")
-    return host, port
+What it does as the real autopilots do (checked against ArduCopter V4.7.0-dev SITL
+and PX4 v1.17.0-alpha1 SITL with SIH, through pymavlink and MAVSDK 4.1):
+  parameters   PARAM_REQUEST_READ/LIST, PARAM_SET + PARAM_VALUE echo, with the real
+               defaults, units and types (ArduPilot WPNAV_SPEED 1000 cm/s REAL32,
+               LAND_SPEED 50 cm/s INT16, ...; PX4 MPC_XY_VEL_MAX 12, MPC_Z_VEL_MAX_DN
+               1.5, ...); the flight uses them, so a PARAM_SET changes it
+  flight       cruise = DO_CHANGE_SPEED capped by the vehicle (ArduPilot: its lean
+               limit ANGLE_MAX, 10.3 m/s; PX4: MPC_XY_VEL_MAX), climb, descent and
+               landing rates and accelerations from the parameters, slowing at
+               waypoints where the path turns (none straight on)
+  start-up     armable only after --ekf-ready-after simulated seconds (ArduPilot 41,
+               PX4 4.5): pre-arm bit clear, arm refused (ArduPilot FAILED with
+               "Arm: Need Position Estimate" and "PreArm: ..." every 30 s; PX4
+               TEMPORARILY_REJECTED, no text); ArduPilot boots in STABILIZE, which
+               arms after 58 % of that time but refuses AUTO until the EKF is ready;
+               AUTO is not armable, and on the ground waits for MAV_CMD_MISSION_START
+  end          EXTENDED_SYS_STATE landed_state; ArduPilot lands and disarms on its
+               last LAND without reporting it reached, then its mission resets to
+               item 1; PX4 reports the LAND reached, lands, disarms, mission COMPLETE
+  missions     a plan uploaded in flight keeps the current item (both); MISSION_SET_CURRENT
+               jumps (both); MAV_CMD_DO_SET_MISSION_CURRENT too on ArduPilot, UNSUPPORTED
+               on PX4; MISSION_CURRENT.total counts home out on ArduPilot
+  battery      its own momentum-theory power model (not the planner's): ArduPilot
+               SITL's 3 kg quad ~350 W hovering at a fixed 12.6 V, BATT_CAPACITY
+               3300 mAh; PX4 an Iris-class 1.5 kg quad ~170 W, 4S; SYS_STATUS and
+               BATTERY_STATUS with energy_consumed (hJ) and current_consumed (mAh)
+"""
 
 
 def build_parser() -> ArgumentParser:
-    parser = ArgumentParser(
-        prog="sitl-mock",
-        description="A mock PX4/ArduPilot autopilot on UDP: it sends MAVLink 2 to --out "
-        "(where MAVSDK or a ground station listens, e.g. udpin://0.0.0.0:14540) and answers "
-        "whoever talks back, until killed (SIGTERM/SIGINT).",
-    )
+    parser = ArgumentParser(prog="sitl-mock", description=_DESCRIPTION,
+                            formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default="udp:127.0.0.1:14540",
                         help="where to send MAVLink, udp:HOST:PORT (default %(default)s)")
     parser.add_argument("--flavour", choices=sorted(FLAVOURS), default="px4",
@@ -45,9 +59,19 @@ def build_parser() -> ArgumentParser:
                         help="MAVLink component id (default 1)")
     parser.add_argument("--speedup", type=float, default=1.0,
                         help="simulated seconds per wall-clock second (default 1)")
+    parser.add_argument("--ekf-ready-after", type=float, metavar="S",
+                        help="simulated seconds from boot until it may be armed (default: "
+                        "41 for ardupilot, 4.5 for px4, as their SITLs took; 0: at once)")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                        help="a vehicle parameter at boot, in the autopilot's units "
+                        "(repeatable; e.g. --param WPNAV_SPEED=500 or MPC_XY_CRUISE=8)")
+    parser.add_argument("--battery-wh", type=float, metavar="WH",
+                        help="battery energy (default: the battery parameter and the "
+                        "airframe's pack: 41.6 Wh ardupilot, 56.6 Wh px4)")
     parser.add_argument("--track", metavar="FILE",
                         help="write the flown track as JSON Lines (t_s, lat_deg, lon_deg, "
-                        "alt_amsl_m, alt_rel_m, speed_mps, energy_used_j, ...)")
+                        "alt_amsl_m, alt_rel_m, speed_mps, climb_mps, energy_used_j, "
+                        "power_w, landed_state, ...)")
     faults = parser.add_argument_group("faults")
     faults.add_argument("--loss", type=float, default=0.0,
                         help="drop each datagram with this probability, both directions")
@@ -64,9 +88,13 @@ def build_parser() -> ArgumentParser:
     faults.add_argument("--alter-upload-z", type=float, metavar="M",
                         help="store the next completed upload with every z raised by M metres "
                         "(a read-back mismatch)")
-    faults.add_argument("--refuse-arm", action="store_true", help="deny every arm command")
+    faults.add_argument("--refuse-arm", action="store_true",
+                        help="refuse every arm command (ardupilot: FAILED, 'Arm: Safety "
+                        "switch'; px4: TEMPORARILY_REJECTED)")
     faults.add_argument("--no-position", action="store_true",
-                        help="no GPS fix: no home, no arming, no AUTO")
+                        help="no GPS fix: no position, no home, no arming in a mode that "
+                        "needs one ('Arm: Need Position Estimate'; ardupilot still arms in "
+                        "STABILIZE), no AUTO")
     return parser
 
 
@@ -81,10 +109,12 @@ def _main(argv: Sequence[str] | None) -> int:
                     reject_upload=args.reject_upload, stall_after_items=args.stall_after,
                     alter_upload_z_m=args.alter_upload_z, refuse_arm=args.refuse_arm,
                     no_position=args.no_position)
+    params = dict(parse_assignment(text, "--param") for text in args.param)
     mock = MockAutopilot(
-        parse_endpoint(args.out), flavour=args.flavour, home=parse_triple(args.home, "--home"),
+        parse_endpoint(args.out), flavour=args.flavour, home=parse_position(args.home, "--home"),
         sysid=args.sysid, compid=args.compid, speedup=args.speedup, seed=args.seed,
-        faults=faults, track_path=args.track,
+        faults=faults, track_path=args.track, params=params,
+        ekf_ready_after_s=args.ekf_ready_after, battery_wh=args.battery_wh,
     )
 
     def finish(signum: int, _frame: object) -> None:

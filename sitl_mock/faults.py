@@ -14,9 +14,7 @@ import socket
 import time
 from dataclasses import dataclass, field, replace
 
-from ecoflight_companion.errors import InputError
-
-Address = tuple[str, int]
+from sitl_mock.cli import Address, MockInputError
 
 
 @dataclass(frozen=True)
@@ -33,8 +31,14 @@ class Faults:
     alter_upload_z_m: the vehicle stores the next completed upload with every item's z
         raised by this many metres (one upload only; then cleared), or None: what it
         echoes then differs from what was sent.
-    refuse_arm: answer every arm command MAV_RESULT_DENIED.
-    no_position: the vehicle has no GPS fix (no home, no AUTO).
+    refuse_arm: refuse every arm command, as the flavour refuses one: ArduPilot
+        MAV_RESULT_FAILED with STATUSTEXT "Arm: Safety switch" (the hardware safety
+        switch is on), PX4 MAV_RESULT_TEMPORARILY_REJECTED (PX4 says why only in an
+        EVENT message).
+    no_position: the vehicle has no GPS fix: no position, no home, the pre-arm bit
+        clear and no arming in a mode that needs a position (ArduPilot: "Arm: Need
+        Position Estimate", and "PreArm: ..." every 30 s; like the real one it still
+        arms in STABILIZE, its boot mode, but then refuses AUTO), no AUTO while armed.
     """
 
     loss: float = 0.0
@@ -50,15 +54,15 @@ class Faults:
         for name in ("loss", "duplicate"):
             value = getattr(self, name)
             if not 0.0 <= value <= 1.0:
-                raise InputError(f"fault {name} must be a probability in [0, 1], got {value}.")
+                raise MockInputError(f"fault {name} must be a probability in [0, 1], got {value}.")
         if self.latency_s < 0.0:
-            raise InputError(f"fault latency_s must be >= 0 seconds, got {self.latency_s}.")
+            raise MockInputError(f"fault latency_s must be >= 0 seconds, got {self.latency_s}.")
         if self.stall_after_items is not None and self.stall_after_items < 0:
-            raise InputError(
+            raise MockInputError(
                 f"fault stall_after_items must be >= 0 items, got {self.stall_after_items}."
             )
         if self.alter_upload_z_m is not None and not math.isfinite(self.alter_upload_z_m):
-            raise InputError(
+            raise MockInputError(
                 f"fault alter_upload_z_m must be finite metres, got {self.alter_upload_z_m}."
             )
 

@@ -1,9 +1,48 @@
-"""Where PX4 and ArduPilot differ: identity, flight-mode numbers, mission-protocol habits.
+"""Where PX4 and ArduPilot differ: identity, flight-mode numbers, mission-protocol habits,
+start-up, arming and the end of a mission.
 
 Sources: the MAVLink mission protocol page (mavlink.io/en/services/mission.html,
 "Timeouts and Retries" and "Implementations > ArduPilot"), PX4's
 src/modules/mavlink/mavlink_mission.cpp and px4_custom_mode.h, ArduPilot's
-GCS_MAVLink/MissionItemProtocol*.cpp, AP_Mission.cpp and ArduCopter/mode.h.
+GCS_MAVLink/MissionItemProtocol*.cpp, AP_Mission.cpp and ArduCopter/mode.h;
+and what the real SITLs under ../shared did (ArduCopter V4.7.0-dev 2598e9d4
+on its SITL frame, PX4 v1.17.0-alpha1 752ecd3d1b on SIH), watched with
+pymavlink and MAVSDK 4.1 (simulated seconds after boot):
+
+ArduCopter
+    boots in STABILIZE; position (GLOBAL_POSITION_INT, zeros before) after ~11 s,
+    home after ~20 s, the AHRS ready at ~24 s (SYS_STATUS's pre-arm bit set and
+    arming possible in STABILIZE), the EKF using GPS at 41.3-41.6 s
+    (EKF_STATUS_REPORT flags 167 -> 831). Until then, in LOITER/GUIDED/AUTO, the
+    pre-arm bit is clear and an arm is answered MAV_RESULT_FAILED with STATUSTEXT
+    "Arm: Need Position Estimate" (earlier "Arm: AHRS: waiting for home"), and
+    "PreArm: Need Position Estimate" comes every 30 s (first at 30 s, and at once
+    on switching to such a mode); armed in STABILIZE, AUTO is refused ("Mode change
+    to AUTO failed: requires position") and DISARM_DELAY disarms it after 10 s.
+    Any mode may be set while disarmed; arming in AUTO is refused ("Arm: AUTO
+    mode not armable"); AUTO on the ground waits for MAV_CMD_MISSION_START (which
+    MAVSDK's start_mission sends after the mode change).
+    MISSION_ITEM_REACHED is one slot per loop: a take-off followed by a DO item
+    reports only the DO item. The final LAND is never "reached": it lands
+    (ON_GROUND ~1.7 s after touch-down), disarms 0.25 s later, and on the disarm
+    AP_Mission resets: MISSION_CURRENT goes back to item 1 ("Mission: 1
+    Takeoff"), still in AUTO. MISSION_CURRENT.total excludes home (count - 1).
+    A mission uploaded in flight keeps the current index ("Auto mission
+    changed, restarted command"). MISSION_SET_CURRENT and
+    MAV_CMD_DO_SET_MISSION_CURRENT both jump at once.
+PX4
+    home after ~2.4 s, position ~3.1 s, armable at 4.3 s (pre-arm bit in
+    SYS_STATUS health, never in present/enabled); before that an arm is
+    answered MAV_RESULT_TEMPORARILY_REJECTED with no STATUSTEXT on either link
+    (the reason goes out only as an EVENT message, which needs PX4's event
+    metadata to read). MISSION_ITEM_REACHED is repeated about once a second,
+    ten times, and the final LAND is reached: it lands, is landed and disarmed
+    together ~3 s after touch-down ("Landing detected", "Mission finished,
+    landed", "Disarmed by landing"), MISSION_CURRENT stays on the last item with
+    mission_state COMPLETE. MISSION_CURRENT.total is the item count. A mission
+    uploaded in flight keeps the current index. MISSION_SET_CURRENT jumps;
+    MAV_CMD_DO_SET_MISSION_CURRENT is answered UNSUPPORTED ("command 224
+    unsupported").
 """
 
 from dataclasses import dataclass
@@ -59,6 +98,17 @@ class Flavour:
     streams_by_default: streams telemetry without being asked (PX4) or only what a
         link requests with SET_MESSAGE_INTERVAL / REQUEST_DATA_STREAM (ArduPilot).
     capacity: items per mission type.
+    ekf_ready_after_s: simulated seconds from boot until it may be armed.
+    home_after, position_after, ahrs_after: when home and a position are known, and when
+        it may be armed in a mode that needs no position, as fractions of ekf_ready_after_s.
+    boot_mode: the flight mode at boot.
+    arm_refused: the MAV_RESULT of a refused arm; arm_reasons: whether a STATUSTEXT
+        says why ("Arm: ..."), prearm_period_s: how often "PreArm: ..." repeats.
+    set_current_command: answers MAV_CMD_DO_SET_MISSION_CURRENT (else UNSUPPORTED).
+    reached_repeats: extra copies of each MISSION_ITEM_REACHED, one a second.
+    landing_reached: the LAND item that ends a mission is reported reached.
+    reset_on_disarm: the mission restarts at item 1 when the vehicle disarms.
+    auto_waits_for_start: AUTO on the ground flies only after MAV_CMD_MISSION_START.
     """
 
     name: str
@@ -70,6 +120,20 @@ class Flavour:
     streams_by_default: bool
     capacity: dict[int, int]
     flight_sw_version: int
+    ekf_ready_after_s: float
+    home_after: float
+    position_after: float
+    ahrs_after: float
+    boot_mode: str
+    arm_refused: int
+    arm_reasons: bool
+    prearm_period_s: float | None
+    set_current_command: bool
+    reached_repeats: int
+    landing_reached: bool
+    reset_on_disarm: bool
+    auto_waits_for_start: bool
+    vtol_state: int
 
     def custom_mode(self, mode: str) -> int:
         """The HEARTBEAT custom_mode for one of the mock's modes."""
@@ -106,6 +170,20 @@ PX4 = Flavour(
         mavlink.MAV_MISSION_TYPE_RALLY: 8,
     },
     flight_sw_version=0x010F00FF,  # 1.15.0 official
+    ekf_ready_after_s=4.5,
+    home_after=0.55,
+    position_after=0.7,
+    ahrs_after=1.0,
+    boot_mode=HOLD,
+    arm_refused=mavlink.MAV_RESULT_TEMPORARILY_REJECTED,
+    arm_reasons=False,
+    prearm_period_s=None,
+    set_current_command=False,
+    reached_repeats=10,
+    landing_reached=True,
+    reset_on_disarm=False,
+    auto_waits_for_start=False,
+    vtol_state=mavlink.MAV_VTOL_STATE_UNDEFINED,
 )
 
 ARDUPILOT = Flavour(
@@ -123,6 +201,20 @@ ARDUPILOT = Flavour(
         mavlink.MAV_MISSION_TYPE_RALLY: 10,
     },
     flight_sw_version=0x040500FF,  # 4.5.0 official
+    ekf_ready_after_s=41.0,
+    home_after=0.48,
+    position_after=0.26,
+    ahrs_after=0.58,
+    boot_mode=MANUAL,
+    arm_refused=mavlink.MAV_RESULT_FAILED,
+    arm_reasons=True,
+    prearm_period_s=30.0,
+    set_current_command=True,
+    reached_repeats=0,
+    landing_reached=False,
+    reset_on_disarm=True,
+    auto_waits_for_start=True,
+    vtol_state=mavlink.MAV_VTOL_STATE_MC,
 )
 
 FLAVOURS = {"px4": PX4, "ardupilot": ARDUPILOT}

@@ -4,10 +4,13 @@ Follows mavlink.io/en/services/mission.html: upload (MISSION_COUNT ->
 MISSION_REQUEST_INT ... -> MISSION_ACK, the vehicle re-requesting a missing
 item on its own timeout), download (MISSION_REQUEST_LIST -> MISSION_COUNT ->
 MISSION_REQUEST_INT -> MISSION_ITEM_INT ...), MISSION_CLEAR_ALL,
-MISSION_SET_CURRENT. The flavour decides what the spec leaves open (see
-flavours.py): PX4 swaps the stored plan in only when an upload completes;
-ArduPilot writes items as they arrive, keeps home in item 0 and answers
-downloads the way AP_Mission stores them.
+MISSION_SET_CURRENT (handled by the autopilot, which flies it). The flavour
+decides what the spec leaves open (see flavours.py): PX4 swaps the stored
+plan in only when an upload completes; ArduPilot writes items as they
+arrive, keeps home in item 0 and answers downloads the way AP_Mission stores
+them. A completed upload keeps the current item where the new plan has it
+(both real autopilots do, in flight too); `on_change` tells the autopilot
+of every change to the flight plan so that a vehicle in flight flies the new one.
 """
 
 from collections.abc import Callable
@@ -93,6 +96,9 @@ class MissionServer:
         Returns the home position as an ArduPilot item 0, or None when there is no home.
     executing : callable
         Returns the seq of the item being flown, or None when no mission runs.
+    on_change : callable(event, seq), optional
+        Told of changes to the flight plan: ("item", seq) when ArduPilot writes an
+        uploaded item, ("complete", count) when an upload completes, ("clear", 0).
     """
 
     def __init__(
@@ -102,12 +108,14 @@ class MissionServer:
         emit: Emit,
         home_item: Callable[[], Item | None],
         executing: Callable[[], int | None],
+        on_change: Callable[[str, int], None] | None = None,
     ) -> None:
         self.flavour = flavour
         self.mav = mav
         self.emit = emit
         self.home_item = home_item
         self.executing = executing
+        self.on_change = on_change
         self._stores: dict[int, list[Item]] = {t: [] for t in MISSION_TYPES}
         self.current_seq = 0
         self.upload: _Upload | None = None
@@ -137,14 +145,13 @@ class MissionServer:
         return list(self._stores[mavlink.MAV_MISSION_TYPE_MISSION])
 
     def set_current(self, seq: int) -> bool:
-        """MISSION_SET_CURRENT: True and MISSION_CURRENT broadcast if seq exists."""
+        """MISSION_SET_CURRENT: True (and the current item moved) if seq exists."""
         total = len(self.items())
         if not 0 <= seq < total:
             self.emit(self.mav.statustext_encode(
                 mavlink.MAV_SEVERITY_WARNING, f"mission: no item {seq} (have {total})".encode()))
             return False
         self.current_seq = seq
-        self.emit(self.mav.mission_current_encode(seq, total))
         return True
 
     # ---- the protocol ----------------------------------------------------------------------
@@ -164,8 +171,6 @@ class MissionServer:
             self._on_request(msg.seq, mission_type, partner)
         elif kind == "MISSION_CLEAR_ALL":
             self._on_clear(mission_type, partner)
-        elif kind == "MISSION_SET_CURRENT":
-            self.set_current(msg.seq)
 
     def tick(self, now_s: float) -> None:
         """Re-request a missing upload item, or give the upload up, on the flavour's timeout."""
@@ -232,6 +237,7 @@ class MissionServer:
         upload.retries = 0
         if not self.flavour.atomic_upload:
             self._write(item)
+            self._changed("item", item.seq, upload.mission_type)
         if self.stall_after_items is not None and len(upload.received) >= self.stall_after_items:
             self.stalled = True
             return
@@ -244,9 +250,11 @@ class MissionServer:
         self._last_completed = upload
         self.uploads_completed += 1
         self.alter_next_upload_z_m = None
-        if upload.mission_type == mavlink.MAV_MISSION_TYPE_MISSION:
+        if upload.mission_type == mavlink.MAV_MISSION_TYPE_MISSION \
+                and self.current_seq >= upload.count:
             self.current_seq = 0
         self._ack(partner, mavlink.MAV_MISSION_ACCEPTED, upload.mission_type)
+        self._changed("complete", upload.count, upload.mission_type)
 
     def _check(self, item: Item, mission_type: int, expected: int) -> int:
         if item.seq != expected:  # ArduPilot NACKs any other seq, but keeps the session
@@ -312,6 +320,11 @@ class MissionServer:
         self._stores[mission_type] = []
         if mission_type == mavlink.MAV_MISSION_TYPE_MISSION:
             self.current_seq = 0
+        self._changed("clear", 0, mission_type)
+
+    def _changed(self, event: str, seq: int, mission_type: int) -> None:
+        if self.on_change is not None and mission_type == mavlink.MAV_MISSION_TYPE_MISSION:
+            self.on_change(event, seq)
 
     def _download_form(self, item: Item) -> Item:
         """How the flavour answers a download of a stored item."""

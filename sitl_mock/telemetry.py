@@ -1,11 +1,24 @@
-"""The vehicle's streamed messages, encoded from its state, and their default rates."""
+"""The vehicle's streamed messages, encoded from its state, and their default rates.
+
+What each flavour puts in them follows the real SITLs (see flavours.py):
+time_boot_ms is simulated time (a SITL's clock runs at its speed-up);
+SYS_STATUS carries the sensor words the real ones send, with
+MAV_SYS_STATUS_PREARM_CHECK healthy only once the vehicle may be armed
+(ArduPilot also sets it in present and enabled, PX4 only in health);
+BATTERY_STATUS has the pack voltage in voltages[0], the current, the charge
+used (current_consumed, mAh) and the energy used (energy_consumed, hJ);
+EXTENDED_SYS_STATE's landed_state follows the flight's phase; ArduPilot's
+GLOBAL_POSITION_INT is zeros until it has a position (PX4 sends none), and
+its EKF_STATUS_REPORT (ardupilotmega dialect) says when GPS is in use.
+"""
 
 import math
 
+from pymavlink.dialects.v20 import ardupilotmega
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl_mock.flavours import LAND, RTL, TAKEOFF, Flavour
-from sitl_mock.vehicle import Vehicle
+from sitl_mock.flavours import MANUAL, Flavour
+from sitl_mock.vehicle import AIRBORNE, GROUND, LANDING, TAKING_OFF, TOUCHDOWN, Vehicle
 
 # Stream name -> default interval (s) where the autopilot streams unasked (PX4's
 # "normal" UDP profile, slowed where tests need nothing faster).
@@ -19,6 +32,7 @@ DEFAULT_INTERVALS_S = {
     "EXTENDED_SYS_STATE": 1.0,
     "HOME_POSITION": 2.0,
     "MISSION_CURRENT": 1.0,
+    "EKF_STATUS_REPORT": 1.0,
 }
 MESSAGE_IDS = {
     "HEARTBEAT": mavlink.MAVLINK_MSG_ID_HEARTBEAT,
@@ -31,29 +45,30 @@ MESSAGE_IDS = {
     "HOME_POSITION": mavlink.MAVLINK_MSG_ID_HOME_POSITION,
     "MISSION_CURRENT": mavlink.MAVLINK_MSG_ID_MISSION_CURRENT,
     "AUTOPILOT_VERSION": mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+    "EKF_STATUS_REPORT": ardupilotmega.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
 }
 STREAM_NAMES = {number: name for name, number in MESSAGE_IDS.items()}
+ARDUPILOT_ONLY = {"EKF_STATUS_REPORT"}
 # REQUEST_DATA_STREAM groups as ArduPilot's GCS_MAVLINK streams them.
 DATA_STREAMS = {
     mavlink.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "GPS_RAW_INT", "MISSION_CURRENT",
                                               "EXTENDED_SYS_STATE"),
     mavlink.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT",),
     mavlink.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
-    mavlink.MAV_DATA_STREAM_EXTRA3: ("BATTERY_STATUS",),
+    mavlink.MAV_DATA_STREAM_EXTRA3: ("BATTERY_STATUS", "EKF_STATUS_REPORT"),
 }
 DATA_STREAMS[mavlink.MAV_DATA_STREAM_ALL] = tuple(
     name for names in DATA_STREAMS.values() for name in names)
 
-_SENSORS = (
-    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-    | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-    | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-    | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink.MAV_SYS_STATUS_AHRS
-    | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY | mavlink.MAV_SYS_STATUS_PREARM_CHECK
-)
+PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+GPS_BIT = mavlink.MAV_SYS_STATUS_SENSOR_GPS
+# SYS_STATUS sensor words as the real SITLs send them (present, enabled disarmed,
+# enabled armed, health ready), with the pre-arm bit cleared until ready.
+_ARDUPILOT_WORDS = (0x5371FC2F, 0x52619C2F, 0x5361FC2F, 0x57719C2F)
+_PX4_WORDS = (0x0200402F, 0x0201402F, 0x0201402F, 0x1320C83F)
+# EKF_STATUS_REPORT flags seen on ArduCopter SITL: initialising, attitude and
+# velocities in constant-position mode, then positions absolute once GPS is used.
+EKF_UNINITIALIZED, EKF_NO_GPS, EKF_GPS = 1024, 167, 831
 CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
     | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
@@ -63,7 +78,13 @@ CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
     | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 )
-FULL_CELL_V, EMPTY_CELL_V, CELLS = 4.2, 3.5, 4  # a 4S LiPo, for the voltage shown
+_LANDED_STATE = {
+    GROUND: mavlink.MAV_LANDED_STATE_ON_GROUND,
+    TAKING_OFF: mavlink.MAV_LANDED_STATE_TAKEOFF,
+    AIRBORNE: mavlink.MAV_LANDED_STATE_IN_AIR,
+    LANDING: mavlink.MAV_LANDED_STATE_LANDING,
+    TOUCHDOWN: mavlink.MAV_LANDED_STATE_LANDING,
+}
 
 
 def degE7(deg: float) -> int:
@@ -80,6 +101,10 @@ class Telemetry:
         The encoder (carries the mock's system and component ids).
     flavour : Flavour
     vehicle : Vehicle
+
+    The autopilot keeps has_position, has_home, ready (the pre-arm checks pass) and
+    ekf_ready (the EKF uses GPS) up to date, and mission_status() -> (seq, total,
+    mission_state, mission_mode) for MISSION_CURRENT.
     """
 
     def __init__(self, mav: mavlink.MAVLink, flavour: Flavour, vehicle: Vehicle) -> None:
@@ -87,43 +112,83 @@ class Telemetry:
         self.flavour = flavour
         self.vehicle = vehicle
         self.has_position = True
-        self.boot_monotonic_s = 0.0
+        self.has_home = True
+        self.ready = True  # the pre-arm checks pass (for the mode in force)
+        self.ekf_ready = True  # the EKF uses GPS
+        self.initialising = False
+        self.mission_status = lambda: (0, 0, mavlink.MISSION_STATE_UNKNOWN, 0)
 
-    def encode(self, name: str, now_s: float, mission_seq: int = 0,
-               mission_total: int = 0) -> mavlink.MAVLink_message:
+    def available(self, name: str) -> bool:
+        """Whether the vehicle sends `name` now at all."""
+        if name in ARDUPILOT_ONLY and self.flavour.name != "ardupilot":
+            return False
+        if name == "HOME_POSITION":
+            return self.has_home
+        if name == "GLOBAL_POSITION_INT" and self.flavour.name == "px4":
+            return self.has_position
+        return True
+
+    def encode(self, name: str, now_s: float) -> mavlink.MAVLink_message:
         """The message `name` (one of MESSAGE_IDS) for the vehicle's state now."""
         v = self.vehicle
-        boot_ms = int((now_s - self.boot_monotonic_s) * 1000) & 0xFFFFFFFF
+        boot_ms = int(v.time_s * 1000) & 0xFFFFFFFF
+        ardupilot = self.flavour.name == "ardupilot"
         lat, lon, alt = v.geodetic
         home_lat, home_lon, home_alt = v.home
         vel = v.velocity_mps
         if name == "HEARTBEAT":
-            base = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
-                    | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED)
+            if ardupilot:  # ArduCopter: STABILIZE shows no GUIDED flag
+                base = 81 if v.mode == MANUAL else 89
+            else:
+                base = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                        | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+                        | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_AUTO_ENABLED)
             if v.armed:
                 base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-            state = mavlink.MAV_STATE_ACTIVE if v.armed else mavlink.MAV_STATE_STANDBY
+            if v.armed and (v.flying or not ardupilot):
+                state = mavlink.MAV_STATE_ACTIVE
+            elif self.initialising and not ardupilot:
+                state = mavlink.MAV_STATE_UNINIT
+            else:
+                state = mavlink.MAV_STATE_STANDBY
             return self.mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, self.flavour.autopilot,
                                              base, self.flavour.custom_mode(v.mode), state, 3)
         if name == "SYS_STATUS":
-            health = _SENSORS if self.has_position else _SENSORS & ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
-            volts, amps = self._electrics()
-            return self.mav.sys_status_encode(_SENSORS, _SENSORS, health, 200, int(volts * 1000),
-                                              int(amps * 100), self.battery_pct, 0, 0, 0, 0, 0, 0)
+            present, enabled_off, enabled_on, health = \
+                _ARDUPILOT_WORDS if ardupilot else _PX4_WORDS
+            enabled = enabled_on if v.armed else enabled_off
+            if not self.ready:
+                health &= ~PREARM
+            if not self.has_position:
+                health &= ~GPS_BIT
+            return self.mav.sys_status_encode(present, enabled, health, 200,
+                                              int(round(v.voltage_v * 1000)),
+                                              int(round(v.current_a * 100)), self.battery_pct,
+                                              0, 0, 0, 0, 0, 0)
         if name == "BATTERY_STATUS":
-            volts, amps = self._electrics()
-            cells = [int(volts / CELLS * 1000)] * CELLS + [65535] * 6
+            volts = [int(round(v.voltage_v * 1000))] + [65535] * 9
+            function, chemistry = (mavlink.MAV_BATTERY_FUNCTION_UNKNOWN,
+                                   mavlink.MAV_BATTERY_TYPE_UNKNOWN) if ardupilot else \
+                (mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO)
+            pct = self.battery_pct
+            charge = (mavlink.MAV_BATTERY_CHARGE_STATE_OK if pct > 20 else
+                      mavlink.MAV_BATTERY_CHARGE_STATE_LOW if pct > 10 else
+                      mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL)
             return self.mav.battery_status_encode(
-                0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, cells,
-                int(amps * 100), int(v.energy_used_j / volts / 3.6), int(v.energy_used_j / 100),
-                self.battery_pct)
+                0, function, chemistry, 32767, volts, int(round(v.current_a * 100)),
+                int(v.consumed_mah), int(v.energy_used_j / 100.0), pct, 0, charge)
         if name == "GPS_RAW_INT":
             fix = mavlink.GPS_FIX_TYPE_3D_FIX if self.has_position else mavlink.GPS_FIX_TYPE_NO_FIX
             speed = math.hypot(vel[0], vel[1])
             cog = int(math.degrees(math.atan2(vel[0], vel[1])) % 360 * 100) if speed > 0.1 else 65535
-            return self.mav.gps_raw_int_encode(int(now_s * 1e6), fix, degE7(lat), degE7(lon),
+            if not self.has_position:
+                return self.mav.gps_raw_int_encode(int(v.time_s * 1e6), fix, 0, 0, 0, 65535,
+                                                   65535, 0, 65535, 0)
+            return self.mav.gps_raw_int_encode(int(v.time_s * 1e6), fix, degE7(lat), degE7(lon),
                                                int(alt * 1000), 80, 120, int(speed * 100), cog, 14)
         if name == "GLOBAL_POSITION_INT":
+            if not self.has_position:  # ArduPilot: zeros until the EKF has a position
+                return self.mav.global_position_int_encode(boot_ms, 0, 0, 0, 0, 0, 0, 0, 0)
             hdg = int(math.degrees(v.yaw_rad) % 360 * 100)
             return self.mav.global_position_int_encode(
                 boot_ms, degE7(lat), degE7(lon), int(round(alt * 1000)),
@@ -132,14 +197,18 @@ class Telemetry:
         if name == "ATTITUDE":
             return self.mav.attitude_encode(boot_ms, 0.0, 0.0, _wrap_pi(v.yaw_rad), 0.0, 0.0, 0.0)
         if name == "EXTENDED_SYS_STATE":
-            return self.mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_UNDEFINED,
-                                                      self.landed_state)
+            return self.mav.extended_sys_state_encode(self.flavour.vtol_state, self.landed_state)
         if name == "HOME_POSITION":
             return self.mav.home_position_encode(degE7(home_lat), degE7(home_lon),
                                                  int(round(home_alt * 1000)), 0.0, 0.0, 0.0,
                                                  [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
         if name == "MISSION_CURRENT":
-            return self.mav.mission_current_encode(mission_seq, mission_total)
+            return self.mav.mission_current_encode(*self.mission_status())
+        if name == "EKF_STATUS_REPORT":
+            flags = EKF_UNINITIALIZED if self.initialising else \
+                EKF_GPS if self.ekf_ready and self.has_position else EKF_NO_GPS
+            return ardupilotmega.MAVLink_ekf_status_report_message(
+                flags, 0.02, 0.01, 0.01, 0.01, 0.0, 0.0)
         if name == "AUTOPILOT_VERSION":
             uid = 0x4D4F434B00000000 | self.mav.srcSystem  # "MOCK" + system id
             return self.mav.autopilot_version_encode(
@@ -154,25 +223,13 @@ class Telemetry:
 
     @property
     def landed_state(self) -> int:
-        v = self.vehicle
-        if v.landed:
-            return mavlink.MAV_LANDED_STATE_ON_GROUND
-        if v.mode == TAKEOFF or v.velocity_mps[2] > 0.3 and v.position_m[2] < 2.0:
-            return mavlink.MAV_LANDED_STATE_TAKEOFF
-        if v.mode in (LAND, RTL) and v.velocity_mps[2] < -0.1:
-            return mavlink.MAV_LANDED_STATE_LANDING
-        return mavlink.MAV_LANDED_STATE_IN_AIR
-
-    def _electrics(self) -> tuple[float, float]:
-        v = self.vehicle
-        cell = EMPTY_CELL_V + (FULL_CELL_V - EMPTY_CELL_V) * v.battery_remaining
-        volts = cell * CELLS
-        flying = v.armed and not v.landed
-        speed = math.hypot(*v.velocity_mps[:2])
-        watts = v.power_w(speed, float(v.velocity_mps[2])) if flying else 0.0
-        return volts, watts / volts
+        """MAV_LANDED_STATE for the vehicle's phase."""
+        return _LANDED_STATE[self.vehicle.phase]
 
 
 def _wrap_pi(angle: float) -> float:
     return (angle + math.pi) % (2 * math.pi) - math.pi
 
+
+__all__ = ["Telemetry", "DEFAULT_INTERVALS_S", "MESSAGE_IDS", "STREAM_NAMES", "DATA_STREAMS",
+           "degE7"]

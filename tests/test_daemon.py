@@ -28,6 +28,7 @@ from ecoflight_companion.energy import default_profile
 from ecoflight_companion.errors import InputError
 from ecoflight_companion.mission import MissionItem
 from ecoflight_companion.missionfiles import parse_plan
+from ecoflight_companion.vehicle_limits import PX4_PARAMS
 from sitl_mock import DEFAULT_HOME, MockAutopilot, free_udp_port
 
 HOME_LOCAL_M = (20.0, 20.0)  # where the mock's home lies in the test map
@@ -283,8 +284,13 @@ def test_a_goal_is_uploaded_verified_shown_and_flown_to_the_end(flight):
                                  DEFAULT_HOME[2] + last_nav[6])
     assert np.allclose(local, GOAL_M, atol=1.5)  # the last waypoint is the goal's voxel
     # Planned in the daemon's --wind: the very flow of ecoflight-upload gives the same figure.
+    # ... for the vehicle as the daemon read it: its parameters limit the plan.
+    params = {name: float(mocks[-1].params[name]) for name in PX4_PARAMS
+              if name in mocks[-1].params}
+    assert params, "the mock serves no limiting parameters"
     state = link.VehicleState(url="", flavour="px4", home=DEFAULT_HOME, position=DEFAULT_HOME,
-                              relative_alt_m=0.0, battery=link.Battery(1.0, None, None))
+                              relative_alt_m=0.0, battery=link.Battery(1.0, None, None),
+                              landed=True, params=params)
     city = maps.load(running.map_path)
     expected = {wind: pipeline.prepare(city, default_profile(), state, pipeline.UploadRequest(
         map_path=running.map_path, goal_m=tuple(GOAL_M), wind=wind)).energy_j

@@ -9,11 +9,12 @@ import pymap3d
 import pyproj
 import pytest
 import rasterio
+import shapely
 import shapely.geometry
 
 from ecoflight_companion import geoimport, maps
 from ecoflight_companion.cli.map import main as map_main
-from ecoflight_companion.errors import InputError, MapError
+from ecoflight_companion.errors import InputError, MapError, PlanInputError
 
 DATA = Path(__file__).parent / "data"
 LAT0, LON0 = 56.84, 60.64  # datum of the hand-made city (Ekaterinburg)
@@ -26,9 +27,14 @@ def geo(x_m: float, y_m: float, lat0: float = LAT0, lon0: float = LON0) -> list[
     return [float(lon), float(lat)]
 
 
-def rect(x0, y0, x1, y1) -> list[list[float]]:
-    """A closed ring (counter-clockwise) of the rectangle x0..x1, y0..y1 metres."""
+def rect(x0, y0, x1, y1, inset=0.0) -> list[list[float]]:
+    """A closed ring (counter-clockwise) of the rectangle x0..x1, y0..y1 metres, each side
+    moved in by `inset` (negative: out)."""
+    x0, y0, x1, y1 = x0 + inset, y0 + inset, x1 - inset, y1 - inset
     return [geo(x0, y0), geo(x1, y0), geo(x1, y1), geo(x0, y1), geo(x0, y0)]
+
+
+IN = 0.25  # footprints end a quarter metre inside whole metres: no edge on a cell edge
 
 
 def feature(tags: dict, kind: str, coordinates) -> dict:
@@ -36,29 +42,34 @@ def feature(tags: dict, kind: str, coordinates) -> dict:
 
 
 def city_features() -> list[dict]:
-    """The hand-made city; edges on whole metres, so cell centres are 0.5 m from any edge."""
-    l_shape = [geo(10, 2), geo(16, 2), geo(16, 4), geo(12, 4), geo(12, 8), geo(10, 8), geo(10, 2)]
+    """The hand-made city. Its footprints end a quarter metre inside whole metres (holes a
+    quarter metre outside), so the cells a footprint touches are the whole metres around
+    it and no edge lies on a cell edge, where touching would be a matter of rounding."""
+    a, b = 10 + IN, 2 + IN
+    l_shape = [geo(a, b), geo(16 - IN, b), geo(16 - IN, 4 - IN), geo(12 - IN, 4 - IN),
+               geo(12 - IN, 8 - IN), geo(a, 8 - IN), geo(a, b)]
     return [
-        feature({"building": "yes", "height": "12"}, "Polygon", [rect(2, 2, 6, 5)]),
+        feature({"building": "yes", "height": "12"}, "Polygon", [rect(2, 2, 6, 5, IN)]),
         feature({"building": "house", "height": "12.5m"}, "Polygon", [l_shape]),
         # A courtyard block (outer ring with a hole) and an annex, as one MultiPolygon.
         feature({"building": "apartments", "height": "20 m"}, "MultiPolygon",
-                [[rect(19, 2, 27, 10), list(reversed(rect(22, 5, 24, 7)))], [rect(27, 2, 29, 4)]]),
+                [[rect(19, 2, 27, 10, IN), list(reversed(rect(22, 5, 24, 7, -IN)))],
+                 [rect(27, 2, 29, 4, IN)]]),
         # A podium with a tower (OSM simple 3D buildings): the outline carries the
         # whole building's height, the parts say what stands where.
-        feature({"building": "yes", "height": "30"}, "Polygon", [rect(2, 12, 10, 20)]),
-        feature({"building:part": "yes", "height": "10"}, "Polygon", [rect(2, 12, 10, 20)]),
+        feature({"building": "yes", "height": "30"}, "Polygon", [rect(2, 12, 10, 20, IN)]),
+        feature({"building:part": "yes", "height": "10"}, "Polygon", [rect(2, 12, 10, 20, IN)]),
         feature({"building:part": "yes", "height": "30", "min_height": "10"}, "Polygon",
-                [rect(4, 14, 7, 17)]),
+                [rect(4, 14, 7, 17, IN)]),
         feature({"building": "yes", "building:levels": "4", "roof:levels": "1"}, "Polygon",
-                [rect(13, 12, 17, 16)]),
+                [rect(13, 12, 17, 16, IN)]),
         # osmtogeojson style: tags nested under properties.tags.
         feature({"id": "way/1", "tags": {"building": "yes", "height": "40 ft"}}, "Polygon",
-                [rect(19, 12, 23, 16)]),
-        feature({"building": "shed"}, "Polygon", [rect(25, 12, 28, 15)]),
-        feature({"landuse": "grass"}, "Polygon", [rect(12, 18, 28, 22)]),
+                [rect(19, 12, 23, 16, IN)]),
+        feature({"building": "shed"}, "Polygon", [rect(25, 12, 28, 15, IN)]),
+        feature({"landuse": "grass"}, "Polygon", [rect(12, 18, 28, 22, IN)]),
         feature({"building": "yes", "height": "9"}, "Point", geo(1, 1)),
-        feature({"building": "no", "height": "50"}, "Polygon", [rect(0, 21, 3, 23)]),
+        feature({"building": "no", "height": "50"}, "Polygon", [rect(0, 21, 3, 23, IN)]),
     ]
 
 
@@ -75,7 +86,7 @@ def expected_heights() -> np.ndarray:
     h[14:17, 4:7] = 30.0  # tower
     h[12:16, 13:17] = (4 + 1) * 3.2  # levels + roof levels
     h[12:16, 19:23] = 40 * 0.3048  # 40 ft
-    h[12:15, 25:28] = 9.0  # no height tags: the default
+    h[12:15, 25:28] = 9.0  # no height tags: the default given
     return h
 
 
@@ -127,31 +138,38 @@ def test_hand_made_city_rasterises_cell_by_cell(tmp_path):
     assert wrong.size == 0, f"cells (iy, ix) differ: {wrong[:10].tolist()}"
     assert not m.ground.any()
     assert m.origin == (LAT0, LON0, 0.0)
-    assert (report.used, report.from_height, report.from_levels, report.defaulted, report.parts) == (
+    assert (report.used, report.from_height, report.from_levels, report.guessed, report.parts) == (
         9, 7, 1, 1, 2)
     assert report.skipped == {"not a building": 2, "Point geometry": 1}
     assert "used 9 buildings" in report.summary() and "skipped 3" in report.summary()
+    # The shed's cells, and only they, carry a guessed height.
+    assert np.array_equal(np.argwhere(m.guessed), np.argwhere(expected == 9.0))
+    assert report.guess_summary() == (
+        "1 buildings got a guessed height: 1 buildings at 9 m (--default-height: shed 1)")
 
 
 def test_map_frame_round_trips_with_maps_geodesy(tmp_path):
     """Without a bbox the datum moves to the data's SW corner less the margin; maps.py agrees."""
-    m, _ = geoimport.geojson_to_map(geoimport.read_geojson(city(tmp_path)), margin_m=5.0)
-    # The buildings start at (2, 2) in the hand-made frame (the point at (1, 1) is
-    # skipped), so that corner lands at (5, 5) and every cell moves by 3.
-    x, y, _ = maps.geodetic_to_enu(m, geo(2, 2)[1], geo(2, 2)[0], 0.0)
-    assert (x, y) == (pytest.approx(5.0, abs=1e-3), pytest.approx(5.0, abs=1e-3))
-    assert (m.nx, m.ny) == (29 - 2 + 10, 20 - 2 + 10)
+    m, _ = geoimport.geojson_to_map(geoimport.read_geojson(city(tmp_path)), margin_m=5.25,
+                                    default_height_m=9.0)
+    # The buildings start at (2.25, 2.25) in the hand-made frame (the point at (1, 1) is
+    # skipped), so that corner lands at (5.25, 5.25) and every cell moves by 3.
+    x, y, _ = maps.geodetic_to_enu(m, geo(2 + IN, 2 + IN)[1], geo(2 + IN, 2 + IN)[0], 0.0)
+    assert (x, y) == (pytest.approx(5.25, abs=1e-3), pytest.approx(5.25, abs=1e-3))
+    assert (m.nx, m.ny) == (37, 28)  # 26.5 x 17.5 m of buildings, 5.25 m around
     shifted = np.zeros((m.ny, m.nx), np.float32)
     shifted[5:5 + 18, 5:5 + 27] = expected_heights()[2:20, 2:29]
     assert np.array_equal(m.heights, shifted)
-    lat, lon, _ = maps.enu_to_geodetic(m, 5.0, 5.0, 0.0)
-    assert (lon, lat) == (pytest.approx(geo(2, 2)[0], abs=1e-9), pytest.approx(geo(2, 2)[1], abs=1e-9))
+    lat, lon, _ = maps.enu_to_geodetic(m, 5.25, 5.25, 0.0)
+    assert (lon, lat) == (pytest.approx(geo(2 + IN, 2 + IN)[0], abs=1e-9),
+                          pytest.approx(geo(2 + IN, 2 + IN)[1], abs=1e-9))
 
 
 def test_bbox_keeps_only_what_it_touches(tmp_path):
     lon1, lat1 = geo(9, 9)
     m, report = geoimport.geojson_to_map(geoimport.read_geojson(city(tmp_path)),
-                                         bbox=(lat1, lon1, LAT0, LON0))  # corners in any order
+                                         bbox=(lat1, lon1, LAT0, LON0),  # corners in any order
+                                         default_height_m=9.0)
     assert (m.ny, m.nx) == (9, 9)
     assert np.array_equal(m.heights, expected_heights()[:9, :9])
     assert report.used == 1  # the square; the L-shape starts at x = 10
@@ -306,10 +324,19 @@ def test_refusals_of_geotiff(tmp_path):
 def test_cli_from_geojson_writes_the_map_and_reports(tmp_path, capsys):
     out = tmp_path / "city.npz"
     bbox = ",".join(str(v) for v in bbox_of_city())
-    assert map_main(["from-geojson", str(city(tmp_path)), "--bbox", bbox, "-o", str(out)]) == 0
+    assert map_main(["from-geojson", str(city(tmp_path)), "--bbox", bbox, "--default-height", "9",
+                     "-o", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "used 9 buildings" in printed and "skipped 3" in printed
-    assert np.array_equal(maps.load(out).heights, expected_heights())
+    assert "1 buildings got a guessed height" in printed
+    written = maps.load(out)
+    assert np.array_equal(written.heights, expected_heights())
+    assert np.array_equal(written.guessed, expected_heights() == 9.0)
+    # Without --default-height, the shed learns from the file: too few sheds, so the
+    # median of all eight known heights (12, 12.5, 20, 30, 10, 30, 16, 12.192).
+    assert map_main(["from-geojson", str(city(tmp_path)), "--bbox", bbox, "-o", str(out)]) == 0
+    assert "1 buildings at 14.2 m (median of all 8 tagged: shed 1)" in capsys.readouterr().out
+    assert maps.load(out).heights[13, 26] == pytest.approx(np.median([12, 12.5, 20, 30, 10, 30, 16, 40 * 0.3048]))
 
 
 def test_cli_refusal_is_one_line_without_traceback(tmp_path, capsys):
@@ -335,8 +362,11 @@ def test_real_openstreetmap_extract_converts(tmp_path):
     path = DATA / "urfu_buildings.geojson"
     data = geoimport.read_geojson(path)
     m, report = geoimport.geojson_to_map(data, name=str(path), resolution_m=1.0)
-    assert (report.used, report.from_height, report.from_levels, report.defaulted) == (41, 19, 16, 6)
+    assert (report.used, report.from_height, report.from_levels, report.guessed) == (41, 19, 16, 6)
     assert report.skipped == {}
+    # The six untagged ones (all building=yes) take the median of the file's 35 known heights.
+    assert report.guess_summary() == (
+        "6 buildings got a guessed height: 6 buildings at 15 m (median of all 35 tagged: yes 6)")
     assert 800 < m.nx < 1000 and 650 < m.ny < 800  # about 0.9 x 0.7 km of city blocks
     assert m.heights.max() == pytest.approx(15 * 3.2)  # way/44730368: 15 levels, no height tag
 
@@ -417,3 +447,351 @@ def test_real_openstreetmap_extract_plans_and_uploads_to_the_mock_end_to_end(
     lat, lon, _ = maps.enu_to_geodetic(m, *goal_m)
     assert abs(last.x / 1e7 - lat) < 1e-6 and abs(last.y / 1e7 - lon) < 1e-6
     assert last.z == pytest.approx(goal_m[2] - maps.ground_at(m, home_x, home_y), abs=0.01)
+
+
+# --------------------------------------------------------------------------- issue 15, part 4:
+# maps that never lose an obstacle
+
+
+def cells_under(m: maps.ObstacleMap, footprint) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """(ix, iy, area of the footprint in each cell's square) over a window of cells round a
+    footprint in map metres, and the footprint's area outside that window."""
+    r = m.resolution
+    x0, y0, x1, y1 = footprint.bounds
+    ix = np.arange(max(int(x0 // r) - 1, 0), min(int(x1 // r) + 2, m.nx))
+    iy = np.arange(max(int(y0 // r) - 1, 0), min(int(y1 // r) + 2, m.ny))
+    gx, gy = np.meshgrid(ix, iy)
+    gx, gy = gx.ravel(), gy.ravel()
+    squares = shapely.box(gx * r, gy * r, (gx + 1) * r, (gy + 1) * r)
+    inside = shapely.area(shapely.intersection(squares, footprint))
+    return gx, gy, inside, float(footprint.area - inside.sum())
+
+
+def uncovered_m2(m: maps.ObstacleMap, footprint, blocked: np.ndarray) -> float:
+    """Area of a footprint (map metres) outside the squares of the `blocked` cells."""
+    gx, gy, inside, outside = cells_under(m, footprint)
+    return outside + float(inside[~blocked[gy, gx]].sum())
+
+
+def footprints_in_map(m: maps.ObstacleMap, data: dict) -> list[tuple]:
+    """(footprint in the map's metres, building) of every building the importer finds in
+    the data, with the heights it gives them, projected through maps.geodetic_to_enu
+    (pymap3d), not through the importer's own frame."""
+    def to_map(lon_lat: np.ndarray) -> np.ndarray:
+        x, y, _ = maps.geodetic_to_enu(m, lon_lat[:, 1], lon_lat[:, 0], m.origin[2])
+        return np.column_stack([x, y])
+
+    buildings, _ = geoimport.guess_heights(geoimport.collect_buildings(data)[0])
+    return [(shapely.transform(b.shape, to_map), b) for b in buildings]
+
+
+def assert_every_footprint_covered(m: maps.ObstacleMap, data: dict, expected: int) -> None:
+    """Every footprint lies inside the union of its obstacle cells, each as high as it is
+    (parts aside: there the highest part decides), to float tolerance (1e-6 m2)."""
+    placed = footprints_in_map(m, data)
+    assert len(placed) == expected
+    lost = []
+    for footprint, b in placed:
+        gx, gy, inside, outside = cells_under(m, footprint)
+        heights = m.heights[gy, gx]
+        if outside + inside[heights <= m.ground[gy, gx]].sum() > 1e-6:
+            lost.append((b.osm_id, "missing"))
+        elif not b.is_part and inside[heights < np.float32(b.height_m)].sum() > 1e-6:
+            lost.append((b.osm_id, "lower than its height"))
+    assert lost == [], f"{len(lost)} of {len(placed)} buildings shrink or vanish: {lost[:5]}"
+
+
+def thin_and_odd_features() -> list[dict]:
+    """Footprints the cell-centre rule loses or shrinks: a 0.3 m wall on a diagonal, a
+    sliver of a triangle, a small rotated kiosk, a tower narrower than a cell, a ring."""
+    def ring(*points):
+        return [geo(x, y) for x, y in (*points, points[0])]
+
+    wall = ring((1.1, 1.3), (21.3, 15.1), (21.1, 15.4), (0.9, 1.6))
+    sliver = ring((3.2, 20.1), (24.7, 20.4), (3.3, 20.9))
+    kiosk = ring((27.0, 4.1), (28.4, 5.2), (27.5, 6.4), (26.1, 5.3))
+    mast = ring((14.6, 8.55), (14.9, 8.55), (14.9, 8.85), (14.6, 8.85))
+    courtyard = [rect(5.3, 8.2, 11.7, 14.6), list(reversed(rect(7.1, 9.9, 9.8, 12.9)))]
+    return [
+        feature({"building": "wall", "height": "4"}, "Polygon", [wall]),
+        feature({"building": "roof", "height": "3"}, "Polygon", [sliver]),
+        feature({"building": "kiosk", "height": "2.5"}, "Polygon", [kiosk]),
+        feature({"man_made": "mast", "building": "yes", "height": "25"}, "Polygon", [mast]),
+        feature({"building": "apartments", "height": "18"}, "Polygon", courtyard),
+    ]
+
+
+@pytest.mark.parametrize("resolution_m", [0.5, 1.0, 2.0, 5.0])
+def test_footprints_are_covered_by_their_cells_at_every_resolution(resolution_m):
+    data = {"type": "FeatureCollection", "features": thin_and_odd_features()}
+    m, report = geoimport.geojson_to_map(data, resolution_m=resolution_m, margin_m=3.0)
+    assert_every_footprint_covered(m, data, 5)
+    # The 0.3 x 0.3 m mast stands in at least one cell, at its full height, at any resolution.
+    assert m.heights.max() == 25.0
+    assert report.cells == np.count_nonzero(m.heights) > report.cells_by_centre
+
+
+def test_thin_structures_vanish_under_the_old_cell_centre_rule():
+    """What the conservative rule buys: at 2 m, the centre rule keeps under half of the
+    wall's and none of the mast's area; touched cells keep all of both."""
+    import rasterio.features
+
+    data = {"type": "FeatureCollection", "features": thin_and_odd_features()}
+    m, report = geoimport.geojson_to_map(data, resolution_m=2.0, margin_m=3.0)
+    (wall, _), _, _, (mast, _), _ = footprints_in_map(m, data)
+    transform = rasterio.Affine(2.0, 0, 0, 0, -2.0, m.ny * 2.0)
+    by_centre = np.flipud(rasterio.features.rasterize([(wall, 1), (mast, 1)], out_shape=(m.ny, m.nx),
+                                                      transform=transform, all_touched=False)) > 0
+    assert uncovered_m2(m, mast, by_centre) == pytest.approx(mast.area)
+    assert uncovered_m2(m, wall, by_centre) > 0.5 * wall.area
+    assert uncovered_m2(m, mast, m.heights > 0) == pytest.approx(0.0, abs=1e-9)
+    assert uncovered_m2(m, wall, m.heights > 0) == pytest.approx(0.0, abs=1e-9)
+    assert "obstacle cells" in report.summary()
+
+
+# ---- relations
+
+
+def member(role: str, rel: int, reltags: dict, kind: str, coordinates, *, nested=False,
+           tags=None) -> dict:
+    """A relation member way as osmtogeojson writes one it did not assemble: its own tags
+    (none) and the relation's under "@relations" (flat) or "relations" (nested)."""
+    membership = [{"role": role, "rel": rel, "reltags": reltags}]
+    props = ({"type": "way", "id": 9000 + rel, "tags": tags or {}, "relations": membership}
+             if nested else {"@id": f"way/{9000 + rel}", **(tags or {}), "@relations": membership})
+    return feature(props, kind, coordinates)
+
+
+def relation_features() -> list[dict]:
+    """Three building relations as Overpass exports give them: member ways only."""
+    block = {"type": "multipolygon", "building": "apartments", "height": "21"}
+    hall = {"type": "multipolygon", "building": "retail", "building:levels": "2"}
+    kept = {"type": "building", "building": "office", "height": "14"}
+    outer = rect(2, 2, 12, 10, IN)
+    return [
+        # A courtyard block: its outer ring in two ways (one reversed), an inner ring.
+        member("outer", 1, block, "LineString", outer[:3]),
+        member("outer", 1, block, "LineString", list(reversed(outer[2:]))),
+        member("inner", 1, block, "LineString", list(reversed(rect(5, 4, 9, 8, -IN)))),
+        # A hall whose south-east corner way is missing from the export: the ring stays
+        # open and is closed with a straight edge; tags nested, osmtogeojson style.
+        member("outer", 2, hall, "LineString", [geo(14.25, 6.75), geo(14.25, 2.25), geo(18.75, 2.25)],
+               nested=True),
+        member("outer", 2, hall, "LineString", [geo(19.75, 3.25), geo(19.75, 9.75), geo(14.25, 9.75),
+                                               geo(14.25, 6.75)], nested=True),
+        # A type=building relation: its outline, a closed way (a Polygon, as the member
+        # carries an area tag of its own).
+        member("outline", 3, kept, "Polygon", [rect(22, 2, 28, 8, IN)], tags={"roof:shape": "flat"}),
+        # A relation the export did assemble, and one of its member ways: built once.
+        feature({"@id": "relation/4", "type": "multipolygon", "building": "yes", "height": "6"},
+                "Polygon", [rect(2, 13, 6, 17, IN)]),
+        member("outer", 4, {"type": "multipolygon", "building": "yes", "height": "6"},
+               "LineString", rect(2, 13, 6, 17, IN)),
+        # Not a building relation's members: skipped as before.
+        member("outer", 5, {"type": "multipolygon", "landuse": "grass"}, "LineString",
+               rect(10, 13, 14, 17, IN)),
+    ]
+
+
+def test_building_relations_are_assembled_from_member_ways():
+    data = {"type": "FeatureCollection", "features": relation_features()}
+    lon1, lat1 = geo(W, D)
+    m, report = geoimport.geojson_to_map(data, bbox=(LAT0, LON0, lat1, lon1))
+    expected = np.zeros((D, W), np.float32)
+    expected[2:10, 2:12] = 21.0  # the block ...
+    expected[4:8, 5:9] = 0.0  # ... round its courtyard
+    expected[2:10, 14:20] = 2 * 3.2  # the hall (its straight edge still touches cell (19, 2))
+    expected[2:8, 22:28] = 14.0  # the type=building outline
+    expected[13:17, 2:6] = 6.0  # the relation that came assembled
+    wrong = np.argwhere(m.heights != expected)
+    assert wrong.size == 0, f"cells (iy, ix) differ: {wrong[:10].tolist()}"
+    assert (report.used, report.relations, report.open_rings) == (4, 3, 1)
+    assert report.skipped == {"LineString geometry": 1}  # the grass, not a building
+    assert "3 relations assembled from member ways" in report.summary()
+    assert "1 open relation rings closed" in report.summary()
+    assert_every_footprint_covered(m, data, 4)
+
+
+def relations_as_member_ways(data: dict) -> tuple[dict, int]:
+    """The export with every relation feature replaced by its rings as member ways, each
+    ring in two ways, the relation's tags under "@relations": what Overpass turbo writes
+    for the relations it does not assemble itself."""
+    features, relations = [], 0
+    for f in data["features"]:
+        props = f["properties"]
+        if not props.get("@id", "").startswith("relation/"):
+            features.append(f)
+            continue
+        relations += 1
+        rel = int(props["@id"].split("/")[1])
+        reltags = {k: v for k, v in props.items() if not k.startswith("@")}
+        polygons = shapely.geometry.shape(f["geometry"])
+        for polygon in getattr(polygons, "geoms", [polygons]):
+            for role, ring in [("outer", polygon.exterior)] + [("inner", r) for r in polygon.interiors]:
+                coords = [list(c) for c in ring.coords]
+                half = len(coords) // 2
+                for piece in (coords[:half + 1], coords[half:]):
+                    features.append(member(role, rel, reltags, "LineString", piece))
+    return {**data, "features": features}, relations
+
+
+def test_real_relations_given_as_member_ways_make_the_same_map():
+    """The Malmö extract's 15 building relations, re-written as member ways (two per
+    ring): assembled, they block exactly the cells the assembled originals block."""
+    data = geoimport.read_geojson(DATA / "malmo_mollan_buildings.geojson")
+    as_members, relations = relations_as_member_ways(data)
+    assert relations == 15
+    m, report = geoimport.geojson_to_map(data, resolution_m=2.0)
+    m2, report2 = geoimport.geojson_to_map(as_members, resolution_m=2.0)
+    assert report2.relations == 15 and report.relations == 0
+    assert report2.used == report.used == 1014 and report2.skipped == report.skipped == {}
+    assert m2.origin == m.origin
+    assert np.array_equal(m2.heights, m.heights) and np.array_equal(m2.guessed, m.guessed)
+
+
+# ---- guessed heights
+
+
+def test_guessed_heights_come_from_the_same_file():
+    b = geoimport.Building
+    known = ([b(None, h, False, "height", "apartments", "") for h in (14, 16, 17, 30)]
+             + [b(None, h, False, "levels", "yes", "") for h in (3.2, 3.2, 6.4)]
+             + [b(None, 40.0, False, "height", "church", "")])
+    unknown = [b(None, np.nan, False, "guessed", kind, "") for kind in
+               ("apartments", "apartments", "yes", "church", "house")]
+    done, guesses = geoimport.guess_heights(known + unknown)
+    heights = [x.height_m for x in done[len(known):]]
+    everything = np.median([14, 16, 17, 30, 3.2, 3.2, 6.4, 40])
+    # apartments: their own median; yes names no type and a single church is too few:
+    # the median of all eight; house: none known, the median of all.
+    assert heights == [16.5, 16.5, everything, everything, everything]
+    assert [(g.kind, g.buildings, g.basis, g.samples) for g in guesses] == [
+        ("apartments", 2, "type", 4), ("yes", 1, "all", 8), ("church", 1, "all", 8),
+        ("house", 1, "all", 8)]
+    # Too little to learn from: the documented fallback; or the caller's fixed height.
+    done, guesses = geoimport.guess_heights(known[:2] + unknown[:1])
+    assert done[-1].height_m == geoimport.FALLBACK_HEIGHT_M == 20.0 and guesses[0].basis == "fallback"
+    done, guesses = geoimport.guess_heights(known + unknown, default_height_m=9.0)
+    assert {x.height_m for x in done[len(known):]} == {9.0} and guesses[0].basis == "given"
+
+
+def test_malmo_extract_guesses_from_its_tagged_blocks_and_marks_the_cells(tmp_path, capsys):
+    """The extract the issue speaks of: 759 of 1014 buildings without a height tag.
+    Apartment blocks no longer get a flat 9 m but the median of the 187 tagged ones."""
+    path = DATA / "malmo_mollan_buildings.geojson"
+    out = tmp_path / "malmo.npz"
+    assert map_main(["from-geojson", str(path), "--resolution", "2", "-o", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "used 1014 buildings (64 height tag, 191 levels, 759 guessed height" in printed
+    assert "759 buildings got a guessed height: apartments 368 at 16 m (median of 187 tagged)" in printed
+    assert "367 others at 12.8 m (median of all 255 tagged: yes 228" in printed
+    m = maps.load(out)
+    guesses = {16.0, 12.8, 6.4, 9.6, 3.5}  # apartments, the pooled rest, retail, office, shed
+    assert {round(float(v), 1) for v in np.unique(m.heights[m.guessed])} <= guesses
+    assert 0.5 < m.guessed.sum() / np.count_nonzero(m.heights) < 0.9  # most of the city is guessed
+    assert not (m.heights[~m.guessed & (m.heights > 0)] == 0).any()
+
+
+@pytest.mark.parametrize(("name", "resolution_m", "buildings", "relations_present"), [
+    ("urfu_buildings.geojson", 1.0, 41, 2),
+    ("malmo_mollan_buildings.geojson", 2.0, 1014, 15),
+    ("malmo_mollan_buildings.geojson", 5.0, 1014, 15),
+    ("hanoi_buildings.geojson", 1.0, 970, 9),
+    ("hanoi_buildings.geojson", 3.0, 970, 9),
+])
+def test_every_building_of_the_real_extracts_is_in_the_map_at_its_footprint_or_larger(
+        name, resolution_m, buildings, relations_present):
+    data = geoimport.read_geojson(DATA / name)
+    ids = [f["properties"].get("@id", f.get("id", "")) for f in data["features"]]
+    assert sum(str(i).startswith("relation/") for i in ids) == relations_present
+    m, report = geoimport.geojson_to_map(data, name=name, resolution_m=resolution_m)
+    assert report.used == buildings
+    assert_every_footprint_covered(m, data, buildings)
+    if name == "hanoi_buildings.geojson":  # mostly untagged heights, and no building lost
+        assert report.guessed > 0.9 * buildings
+        assert report.skipped == {"LineString geometry": 322, "Point geometry": 37,
+                                  "not a building": 97}
+
+
+# ---- the guessed layer in the map file, and what a route passes over
+
+
+def test_guessed_layer_round_trips_and_old_maps_load_without_it(tmp_path):
+    h = np.zeros((4, 5), np.float32)
+    h[1:3, 1:3] = 12.0
+    m = maps.ObstacleMap(h, 1.0, guessed=h > 0)
+    assert m.guessed.dtype == bool and not m.guessed.flags.writeable
+    maps.save(m, tmp_path / "g.npz")
+    assert np.array_equal(maps.load(tmp_path / "g.npz").guessed, h > 0)
+    maps.save(maps.ObstacleMap(h, 1.0), tmp_path / "old.npz")  # nothing guessed: no key
+    with np.load(tmp_path / "old.npz") as npz:
+        assert "guessed" not in npz.files
+    old = maps.load(tmp_path / "old.npz")
+    assert old.guessed.shape == (4, 5) and not old.guessed.any()
+    assert maps.load(DATA.parent.parent / "missions" / "city.npz").guessed.any() == False  # noqa: E712
+
+
+@pytest.mark.parametrize(("value", "fragment"), [
+    (np.zeros((3, 3), bool), "key 'guessed' has shape (3, 3) but 'heights' has (4, 5)"),
+    (np.zeros((4, 5), np.float32), "key 'guessed' has dtype float32; expected booleans"),
+    (np.full((4, 5), 2, np.int8), "key 'guessed' holds values other than 0 and 1"),
+])
+def test_malformed_guessed_layer_is_refused_in_one_sentence(tmp_path, value, fragment):
+    path = tmp_path / "bad.npz"
+    np.savez(path, heights=np.zeros((4, 5), np.float32), resolution=1.0, guessed=value)
+    with pytest.raises(MapError) as error:
+        maps.load(path)
+    assert fragment in str(error.value) and str(path) in str(error.value)
+    assert "\n" not in str(error.value)
+
+
+def test_guessed_under_counts_buildings_and_the_lowest_clearance():
+    h = np.zeros((6, 8), np.float32)
+    h[1:3, 1:3] = 10.0  # guessed block A (four cells)
+    h[1:3, 5:7] = 20.0  # known tower
+    h[4, 3:5] = 8.0  # guessed terrace B: two touching houses, one group
+    guessed = h > 0
+    guessed[1:3, 5:7] = False
+    m = maps.ObstacleMap(h, 2.0, guessed=guessed)
+    # West to east along y = 4 m (row 2) at 25 m: over A (two cells) and the known tower.
+    assert maps.guessed_under(m, [(0.5, 4.5, 25.0), (15.5, 4.5, 25.0)]) == (1, 15.0)
+    # Descending from 30 m to 10 m diagonally across A and on over B: the lowest point over
+    # a guessed roof is where the path leaves the last guessed cell it crosses.
+    path = np.array([(0.1, 0.1, 30.0), (10.0, 10.0, 10.0)])
+    crossed = maps.guessed_under(m, path)
+    t_leave = (10.0 - 0.1) / 9.9  # leaves row 4 (y < 10) at the end: B's cell (4, 4)
+    assert crossed.buildings == 2
+    assert crossed.lowest_clearance_m == pytest.approx(30.0 - 20.0 * t_leave - 8.0)
+    # A point, a path over nothing guessed, a path off the map.
+    assert maps.guessed_under(m, [(3.0, 3.0, 12.5)]) == (1, 2.5)
+    assert maps.guessed_under(m, [(0.5, 10.5, 20.0), (15.5, 10.5, 20.0)]) == (0, None)
+    assert maps.guessed_under(m, [(-50.0, -50.0, 5.0), (-10.0, -50.0, 5.0)]) == (0, None)
+    with pytest.raises(PlanInputError):
+        maps.guessed_under(m, [(1.0, 2.0)])
+    with pytest.raises(PlanInputError):
+        maps.guessed_under(m, [])
+
+
+def test_ecoflight_plan_says_what_it_passes_over_of_guessed_height(tmp_path, capsys):
+    from ecoflight_companion.cli.plan import main as plan_main
+
+    h = np.zeros((20, 40), np.float32)
+    h[5:15, 15:25] = 10.0  # a guessed block between start and goal
+    m = maps.ObstacleMap(h, 1.0, ceiling_agl=30.0, guessed=h > 0)
+    path = tmp_path / "g.npz"
+    maps.save(m, path)
+    args = ["--map", str(path), "--start", "2,10,14", "--goal", "37,10,14"]
+    assert plan_main(args) == 0
+    printed = capsys.readouterr().out.splitlines()
+    over = [line for line in printed if line.startswith("passes over")]
+    assert len(over) == 1 and over[0].startswith("passes over 1 buildings of guessed height, lowest clearance ")
+    clearance = float(over[0].split("lowest clearance ")[1].removesuffix(" m"))
+    assert clearance > 0
+    assert plan_main([*args, "--json"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["guessed_buildings"] == 1
+    assert obj["guessed_lowest_clearance_m"] == pytest.approx(clearance, abs=0.05)
+    # A map without guessed heights says nothing of them.
+    maps.save(maps.ObstacleMap(h, 1.0, ceiling_agl=30.0), path)
+    assert plan_main(args) == 0
+    assert "guessed" not in capsys.readouterr().out

@@ -123,3 +123,46 @@ def test_another_module_can_register_a_subcommand(tmp_path, monkeypatch, capsys)
     assert map_cli.main(["hello", "--name", "city"]) == 7
     assert capsys.readouterr().out == "hello city\n"
     assert map_cli.main(["info", str(ROOT / "missions" / "city.npz")]) == 0
+
+
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (("--seed", "-1"), "--seed takes a whole number from 0"),
+        (("--seed", "1" * 400), "--seed takes a whole number from 0"),
+        (("--size", "\u00b2x2x2"), "--size takes NXxNYxNZ"),
+        (("--size", "1" * 400 + "x2x2"), "--size takes NXxNYxNZ"),
+        (("--size", "100000x100000x1000"), "more than"),
+        (("--resolution", "1e-310"), "key 'resolution' is 1e-310; expected 0.01 to 1000"),
+        (("--resolution", "nan"), "key 'resolution' is nan"),
+        (("--vertical-resolution", "1e300"), "key 'vertical_resolution' is 1e+300"),
+        (("--density", "nan"), "density is nan"),
+        (("--origin", "0,0,1e300"), "key 'origin' has altitude 1e+300"),
+        (("--origin", "nan,0,0"), "--origin takes 3 comma-separated finite numbers"),
+    ],
+)
+def test_generate_refuses_extremes_in_one_sentence(tmp_path, args, fragment):
+    options = {"--density": "0.5", "--size": "20x20x10", "-o": str(tmp_path / "out.npz")}
+    options.update(dict(zip(args[::2], args[1::2])))
+    result = ecoflight_map("generate", *[item for pair in options.items() for item in pair])
+    assert_refused(result, fragment)
+    assert not (tmp_path / "out.npz").exists()
+
+
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (("--vertical-resolution", "1e-310"), "--vertical-resolution takes metres per layer"),
+        (("--ceiling-agl", "1e308"), "--ceiling-agl takes metres above the ground"),
+        (("--resolution", "inf"), "--resolution takes metres per cell"),
+        (("--default-height", "1e300"), "--default-height takes metres"),
+        (("--level-height", "0"), "--level-height takes metres"),
+        (("--margin", "-1"), "--margin takes metres"),
+        (("--datum-alt", "1e300"), "--datum-alt takes metres AMSL"),
+    ],
+)
+def test_from_geojson_options_are_bounded_before_the_file_is_read(tmp_path, args, fragment):
+    # The file does not even exist: the options are refused first.
+    result = ecoflight_map("from-geojson", str(tmp_path / "none.geojson"), *args,
+                           "-o", str(tmp_path / "out.npz"))
+    assert_refused(result, fragment)

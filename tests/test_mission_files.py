@@ -18,12 +18,15 @@ from ecoflight_companion.errors import MissionError
 from ecoflight_companion.mission import MISSION_ITEM_FIELDS, MissionItem, build_mission, home_item
 from ecoflight_companion.missionfiles import (
     default_mission_path,
+    goal_text,
+    mission_file_names,
     parse_plan,
     parse_waypoints,
     plan_text,
     read_mission_file,
     read_plan,
     read_waypoints,
+    reserve_mission_path,
     waypoints_text,
     write_mission_file,
     write_plan,
@@ -328,14 +331,14 @@ NOW = datetime.datetime(2026, 12, 13, 4, 45, 0)
 def test_default_names_come_from_map_goal_and_time_and_never_overwrite(tmp_path, missions):
     mission = missions[("px4", "land")]
     first = default_mission_path(tmp_path / "missions", "maps/city.npz", (120.0, 80.25, 30), NOW)
-    assert first == tmp_path / "missions" / "city_goal_120_80.2_30_20261213T044500.plan"
+    assert first == tmp_path / "missions" / "city_goal_120_80.25_30_20261213T044500.plan"
     assert write_mission_file(mission, first) == first
     second = default_mission_path(tmp_path / "missions", "maps/city.npz", (120.0, 80.25, 30), NOW)
-    assert second.name == "city_goal_120_80.2_30_20261213T044500-2.plan"
+    assert second.name == "city_goal_120_80.25_30_20261213T044500-2.plan"
     write_mission_file(mission, second)
     third = default_mission_path(tmp_path / "missions", "city.npz", (120, 80.25, 30), NOW,
                                  extension=".waypoints")
-    assert third.name == "city_goal_120_80.2_30_20261213T044500.waypoints"
+    assert third.name == "city_goal_120_80.25_30_20261213T044500.waypoints"
     fourth = default_mission_path(tmp_path / "missions", "city.npz", (120, 80.25, 30), NOW)
     assert fourth.name.endswith("-3.plan")
     with pytest.raises(MissionError, match=r"must end in \.plan or \.waypoints, not '\.kml'"):
@@ -362,3 +365,68 @@ def test_write_mission_file_goes_by_extension_and_keeps_existing_files(tmp_path,
 def test_parse_plan_accepts_what_plan_text_writes(missions):
     mission = missions[("px4", "loiter")]
     assert same_mission(parse_plan(plan_text(mission)), mission)
+
+
+# --------------------------------------------------------------------------- names keep every digit
+
+
+@pytest.mark.parametrize("goal, text", [
+    ((574.5, 574.5, 30), "574.5_574.5_30"),
+    ((574.5, 574.7, 40), "574.5_574.7_40"),
+    ((574.55, 0.125, 30.0), "574.55_0.125_30"),
+    ((-4, 1e-3, 12.345678901), "-4_0.001_12.345678901"),
+])
+def test_goal_text_keeps_every_digit(goal, text):
+    assert goal_text(goal) == text
+
+
+def test_two_goals_a_tenth_apart_get_two_files(tmp_path, missions):
+    """The issue's case: 574.5,574.5,30 then 574.5,574.7,40 in the same second."""
+    mission = missions[("px4", "land")]
+    a = default_mission_path(tmp_path, "city.npz", (574.5, 574.5, 30), NOW)
+    write_mission_file(mission, a)
+    b = default_mission_path(tmp_path, "city.npz", (574.5, 574.7, 40), NOW)
+    assert a.name == "city_goal_574.5_574.5_30_20261213T044500.plan"
+    assert b.name == "city_goal_574.5_574.7_40_20261213T044500.plan" and not b.exists()
+
+
+def test_mission_file_names_keep_every_dot():
+    assert [p.name for p in mission_file_names("out/route_v1.2.plan")] == [
+        "route_v1.2.plan", "route_v1.2.waypoints", "route_v1.2.backup.plan"]
+    assert [p.name for p in mission_file_names("city_goal_574.5_574.5_30_T.waypoints")] == [
+        "city_goal_574.5_574.5_30_T.plan", "city_goal_574.5_574.5_30_T.waypoints",
+        "city_goal_574.5_574.5_30_T.backup.plan"]
+
+
+def test_a_name_is_fresh_only_if_its_companions_are_free_too(tmp_path):
+    (tmp_path / "city_goal_1_2_3_20261213T044500.backup.plan").write_text("kept")
+    path = default_mission_path(tmp_path, "city.npz", (1, 2, 3), NOW,
+                                companions=(".waypoints", ".backup.plan"))
+    assert path.name == "city_goal_1_2_3_20261213T044500-2.plan"
+
+
+def test_reserve_creates_the_file_so_two_runs_never_share_a_name(tmp_path, missions):
+    names = {reserve_mission_path(tmp_path / "new", "city.npz", (1, 2, 3), NOW,
+                                  companions=(".waypoints", ".backup.plan"))
+             for _ in range(5)}
+    assert len(names) == 5 and all(p.exists() and p.read_text() == "" for p in names)
+    assert sorted(p.name for p in names)[0] == "city_goal_1_2_3_20261213T044500-2.plan"
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    with pytest.raises(MissionError, match=r"cannot create a mission file in .*file/sub"):
+        reserve_mission_path(blocked / "sub", "city.npz", (1, 2, 3), NOW)
+
+
+def test_output_paths_keep_the_dots_of_out_and_of_the_goal(tmp_path):
+    from ecoflight_companion.pipeline import UploadRequest, output_paths
+
+    named = output_paths(UploadRequest("maps/city.npz", (574.5, 574.5, 30),
+                                       out=tmp_path / "route_v1.2.plan"))
+    assert [p.name for p in named] == [
+        "route_v1.2.plan", "route_v1.2.waypoints", "route_v1.2.backup.plan"]
+    first = output_paths(UploadRequest("maps/city.npz", (574.5, 574.5, 30), out=tmp_path))
+    second = output_paths(UploadRequest("maps/city.npz", (574.5, 574.5, 30), out=tmp_path))
+    assert first[0].name.startswith("city_goal_574.5_574.5_30_")
+    assert first[0].name.endswith(".plan") and first[1].name.endswith(".waypoints")
+    assert first[2].name == first[0].name.removesuffix(".plan") + ".backup.plan"
+    assert first[0].exists() and second[0] != first[0]  # reserved: the next run gets -2

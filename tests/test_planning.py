@@ -16,7 +16,7 @@ from ecoflight_companion.planning.astar import (
     octant_vertices,
 )
 from ecoflight_companion.planning.baselines import lattice_line
-from ecoflight_companion.waypoints import segment_is_clear
+from ecoflight_companion.waypoints import keepout, segment_is_clear
 
 MODELS = {name: energy.energy_model(name) for name in ("rotorcraft", "paper")}
 WINDS = [None, (3.0, -2.0), energy.Wind(4.0, 1.5, reference_height_m=5.0, shear_exponent=0.3)]
@@ -166,6 +166,10 @@ def assert_legal(result, occ, city):
     assert np.array_equal(back[0], cells[0]) and np.array_equal(back[-1], cells[-1])
     for a, b in zip(back[:-1], back[1:]):
         assert segment_is_clear(occ, a, b)
+    # and by distance (issue 15; tests/test_clearance.py judges it independently)
+    rule = keepout(city, result.clearance_m, result.margin_m)
+    assert rule.path_is_clear(result.waypoints_m)
+    assert result.unresolved["segments"] == 0
     assert result.energy_j <= result.energy_before_j * (1 + 1e-12)
     assert result.waypoints_after == len(result.waypoints_m) <= result.waypoints_before
 
@@ -265,6 +269,19 @@ def test_refuses_points_outside_inside_and_above(walled):
         plan(walled, (20.5, 10.5, 5.5), (25.5, 15.5, 5.5), model, algorithm="teleport")
     with pytest.raises(PlanInputError, match="cruise speed"):
         plan(walled, (20.5, 10.5, 5.5), (25.5, 15.5, 5.5), model, speed=99.0)
+    for radius in (-1.0, float("nan"), "wide"):
+        with pytest.raises(PlanInputError, match="acceptance radius"):
+            plan(walled, (20.5, 10.5, 5.5), (25.5, 15.5, 5.5), model, acceptance_radius_m=radius)
+
+
+def test_the_result_says_what_it_keeps(walled):
+    result = plan(walled, (20.5, 3.5, 5.5), (25.5, 15.5, 5.5), MODELS["rotorcraft"],
+                  clearance_m=3.0, margin_m=1.5, acceptance_radius_m=1.0)
+    assert (result.clearance_m, result.margin_m, result.acceptance_radius_m) == (3.0, 1.5, 1.0)
+    assert result.unresolved == {"segments": 0, "chords": 0, "close": 0, "collinear": 0}
+    assert not result.widened
+    record = result.to_dict()
+    assert record["acceptance_radius_m"] == 1.0 and record["unresolved"]["chords"] == 0
 
 
 def _city_with(heights, ceiling):

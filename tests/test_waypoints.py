@@ -1,4 +1,4 @@
-"""Exact voxel traversal and the simplification that keeps clearance and energy."""
+"""Exact voxel traversal, the distance rule, and waypoints that keep clearance and energy."""
 
 from fractions import Fraction
 
@@ -8,7 +8,16 @@ from ecoflight_companion import energy, maps
 from ecoflight_companion.lattice import MOVES
 from ecoflight_companion.planning import make_problem
 from ecoflight_companion.planning.astar import lattice_search
-from ecoflight_companion.waypoints import segment_is_clear, simplify, supercover
+from ecoflight_companion.waypoints import (
+    corner_chord,
+    flight_cells,
+    is_collinear,
+    keepout,
+    refine_waypoints,
+    segment_is_clear,
+    simplify,
+    supercover,
+)
 
 
 def touches(a, b, voxel):
@@ -102,3 +111,166 @@ def test_a_straight_lattice_path_becomes_two_waypoints():
 
     keep = simplify(cells, occ, lambda p: model.path_energy_j(p, 5.0), to_metres)
     assert keep.tolist() == [0, len(cells) - 1]
+
+
+# ----------------------------------------------------------------- the distance rule (issue 15)
+
+
+def test_keepout_is_exact_at_the_margin_and_the_clearance():
+    heights = np.zeros((10, 10), np.float32)
+    heights[4, 4] = 10.0  # the column [4, 5] x [4, 5], 10 m tall
+    city = maps.ObstacleMap(heights, 1.0, ceiling_agl=30.0)
+    rule = keepout(city, clearance_m=2.0, margin_m=1.0)
+    assert rule.segment_is_clear((0, 6.0, 5), (9, 6.0, 5))  # exactly 1 m beside it
+    assert not rule.segment_is_clear((0, 5.99, 5), (9, 5.99, 5))  # 0.99 m
+    assert rule.segment_is_clear((0, 4.5, 12.0), (9, 4.5, 12.0))  # exactly 2 m above
+    assert not rule.segment_is_clear((0, 4.5, 11.99), (9, 4.5, 11.99))
+    # diagonal past the corner (5, 5): 1/sqrt(2) from the line x + y = 11
+    assert not rule.segment_is_clear((7, 4, 5), (4, 7, 5))
+    assert rule.segment_is_clear((7.5, 4, 5), (4, 7.5, 5))  # 1.06 m
+    # climbing past it: low while near, high enough by the time it is over it
+    assert not rule.segment_is_clear((2.0, 4.5, 8.0), (7.0, 4.5, 14.0))
+    assert rule.segment_is_clear((3.0, 4.5, 12.0), (7.0, 4.5, 16.0))
+    # no margin: only the column itself (its interior, up to top + clearance) counts
+    bare = keepout(city, clearance_m=2.0, margin_m=0.0)
+    assert bare.segment_is_clear((0, 5.0, 5), (9, 5.0, 5))  # along its face
+    assert not bare.segment_is_clear((0, 4.9, 5), (9, 4.9, 5))
+    assert keepout(city, 0.0, 0.0).segment_is_clear((0, 4.5, 10.0), (9, 4.5, 10.0))  # on the roof
+
+
+def test_keepout_refuses_bad_figures():
+    city = maps.ObstacleMap(np.zeros((4, 4), np.float32), 1.0)
+    for clearance, margin in ((-1.0, 1.0), (1.0, float("nan"))):
+        try:
+            keepout(city, clearance, margin)
+        except ValueError as error:
+            assert "expected a finite number >= 0" in str(error)
+        else:
+            raise AssertionError("accepted a bad figure")
+
+
+# ----------------------------------------------------------------- waypoints that fly (issue 14)
+
+# The EcoFlight lattice path across missions/city.npz from (4.5, 4.5, 2.5) to
+# (125.5, 331.5, 25) at 8 m/s with the arducopter-sitl profile (the A* of commit
+# ecd3075), as run-length lattice moves (letter k = lattice.MOVES[k]). Its greedy string
+# pulling kept 14 waypoints, six of them lattice neighbours 1.41 m apart on one straight
+# diagonal: each shortcut over them was refused because the flight "cost" 2-6e-16 more,
+# float rounding of the same sum (at 10 m/s the rounding went the other way: 7 waypoints).
+CITY_PATH = "z3pzizizizip26ziziziz4p22y36p140y7z2y19p3y50"
+CITY_PATH_START = (4, 4, 2)
+
+
+def decode_path(code, start):
+    import re
+    letters = "abcdefghijklmnopqrstuvwxyz"
+    cells = [np.array(start)]
+    for letter, count in re.findall(r"([a-z])(\d*)", code):
+        for _ in range(int(count or 1)):
+            cells.append(cells[-1] + MOVES[letters.index(letter)].astype(int))
+    return np.array(cells)
+
+
+def test_string_pulling_is_not_undone_by_float_rounding():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    city = maps.load(root / "missions" / "city.npz")
+    model = energy.energy_model("rotorcraft", energy.load_profile(
+        root / "ecoflight_companion" / "profiles" / "arducopter-sitl.toml"))
+    cells = decode_path(CITY_PATH, CITY_PATH_START)
+    problem = make_problem(city, (4.5, 4.5, 2.5), (125.5, 331.5, 25.0), model)
+    assert np.array_equal(cells[-1], problem.goal_cell)
+    counts = []
+    for speed in (4.0, 6.0, 8.0, 10.0, 12.0):
+        def energy_j(points, speed=speed):
+            return model.path_energy_j(points, speed)
+
+        keep = simplify(cells, problem.occ, energy_j, problem.to_metres)
+        legs = np.linalg.norm(np.diff(problem.to_metres(cells[keep]), axis=0), axis=1)
+        assert legs.min() > 2.0, (speed, legs.round(2))
+        counts.append(len(keep))
+        made = flight_cells(cells, problem.occ, problem.keepout, energy_j, problem.to_metres)
+        counts.append(len(made.cells))
+        assert made.unresolved == {"segments": 0, "chords": 0, "close": 0, "collinear": 0}
+    assert max(counts) <= 8 and max(counts) - min(counts) <= 2, counts
+
+
+def _random_problem(seed=3, res=1.0, clearance=2.0, margin=1.0):
+    city = maps.random_city(int(80 / res), int(70 / res), 30, 0.3, resolution=res, seed=seed,
+                            footprint_cells=(max(1, int(6 / res)), max(1, int(20 / res))))
+    city = maps.ObstacleMap(city.heights, res, ceiling_agl=city.ceiling_agl + 8)
+    occ = maps.occupancy(city, clearance, margin)
+    low = np.where(occ.max_free_iz >= occ.min_free_iz, occ.min_free_iz, 10**6)
+    ends = []
+    for x0, y0 in ((0, 0), (city.nx - 8, city.ny - 8)):
+        window = low[y0:y0 + 8, x0:x0 + 8]
+        iy, ix = np.unravel_index(np.argmin(window), window.shape)
+        ends.append(maps.cell_to_enu(city, ix + x0, iy + y0, int(window[iy, ix])))
+    return make_problem(city, ends[0], ends[1], energy.energy_model(),
+                        clearance_m=clearance, margin_m=margin)
+
+
+def test_flight_cells_keeps_every_rule_at_little_energy():
+    model = energy.energy_model()
+    for seed, res in ((3, 1.0), (4, 2.0), (5, 0.5)):
+        problem = _random_problem(seed, res)
+        for speed in (4.0, 11.0):
+            cells = lattice_search(problem.occ, problem.start_cell, problem.goal_cell,
+                                   problem.energy_table(speed)).cells
+
+            def energy_j(points, speed=speed):
+                return model.path_energy_j(points, speed)
+
+            pinned = (len(cells) // 2,)
+            made = flight_cells(cells, problem.occ, problem.keepout, energy_j,
+                                problem.to_metres, pinned=pinned)
+            w = made.cells
+            assert tuple(w[0]) == tuple(cells[0]) and tuple(w[-1]) == tuple(cells[-1])
+            assert tuple(cells[pinned[0]]) in {tuple(c) for c in w}
+            points = problem.to_metres(w)
+            for a, b, pa, pb in zip(w[:-1], w[1:], points[:-1], points[1:]):
+                assert segment_is_clear(problem.occ, a, b)
+                assert problem.keepout.segment_is_clear(pa, pb)
+            for k in range(1, len(w) - 1):
+                assert problem.keepout.segment_is_clear(
+                    *corner_chord(points[k - 1], points[k], points[k + 1], 2.0))
+                assert not is_collinear(points[k - 1], points[k], points[k + 1]) or \
+                    made.unresolved["collinear"]
+            legs = np.linalg.norm(np.diff(points, axis=0), axis=1)
+            assert legs.min() >= 2.0
+            assert made.unresolved["segments"] == made.unresolved["chords"] == 0
+            # moving corners out for their cuts may cost a little over the string pulling
+            simplified = simplify(cells, problem.occ, energy_j, problem.to_metres,
+                                  keepout=problem.keepout)
+            assert energy_j(points) <= energy_j(problem.to_metres(cells[simplified])) * 1.03
+            assert energy_j(points) <= energy_j(problem.to_metres(cells))
+
+
+def test_refine_drops_close_and_collinear_waypoints_only_where_the_rules_allow():
+    heights = np.zeros((30, 60), np.float32)
+    heights[12:18, 28:32] = 20.0  # a block in the middle
+    city = maps.ObstacleMap(heights, 1.0, ceiling_agl=40.0)
+    occ = maps.occupancy(city, 2.0, 1.0)
+    rule = keepout(city, 2.0, 1.0)
+    model = energy.energy_model()
+
+    def energy_j(points):
+        return model.path_energy_j(points, 8.0)
+
+    def to_metres(c):
+        return np.column_stack(maps.cell_to_enu(city, *np.asarray(c).T))
+
+    # in the open: a collinear waypoint and one 1 m from its neighbour both go
+    open_path = np.array([(2, 5, 4), (20, 5, 4), (21, 5, 4), (40, 5, 4), (55, 8, 4)])
+    made = refine_waypoints(open_path, occ, rule, energy_j, to_metres, polish=False)
+    assert [tuple(map(int, c)) for c in made.cells] == [(2, 5, 4), (40, 5, 4), (55, 8, 4)]
+    # around the block: the corners that keep it clear stay (dropping one would cut it)
+    around = np.array([(2, 15, 4), (25, 10, 4), (35, 10, 4), (57, 15, 4)])
+    made = refine_waypoints(around, occ, rule, energy_j, to_metres, polish=False)
+    points = to_metres(made.cells)
+    assert rule.path_is_clear(points) and len(made.cells) >= 3
+    # the polish only ever lowers the energy, and keeps the rules
+    polished = refine_waypoints(around, occ, rule, energy_j, to_metres, polish=True)
+    assert energy_j(to_metres(polished.cells)) <= energy_j(points)
+    assert rule.path_is_clear(to_metres(polished.cells))

@@ -17,7 +17,13 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from ecoflight_companion import maps
-from ecoflight_companion.cli.common import ArgumentParser, InputError, parse_floats, run
+from ecoflight_companion.cli.common import (
+    ArgumentParser,
+    InputError,
+    check_range,
+    parse_floats,
+    run,
+)
 
 Handler = Callable[[argparse.Namespace], int]
 Configure = Callable[[argparse.ArgumentParser], Handler]
@@ -118,7 +124,8 @@ def _configure_generate(parser: argparse.ArgumentParser) -> Handler:
     parser.add_argument("--resolution", type=float, default=1.0, help="metres per cell (default 1)")
     parser.add_argument("--vertical-resolution", type=float,
                         help="metres per layer (default: --resolution)")
-    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="random seed, 0 to 2**63 - 1 (default 0)")
     parser.add_argument("--origin", help="lat,lon,alt_amsl of the SW corner (optional)")
     parser.add_argument("-o", "--output", required=True, help="the .npz file to write")
     return _generate
@@ -126,6 +133,12 @@ def _configure_generate(parser: argparse.ArgumentParser) -> Handler:
 
 def _generate(args: argparse.Namespace) -> int:
     nx, ny, nz = _parse_size(args.size)
+    # Checked as the map will check them, before random_city computes with them.
+    maps.check_scalar(args.resolution, "resolution", "random_city")
+    if args.vertical_resolution is not None:
+        maps.check_scalar(args.vertical_resolution, "vertical_resolution", "random_city")
+    if not 0 <= args.seed < 2**63:
+        raise InputError(f"--seed takes a whole number from 0 to 2**63 - 1, got {args.seed}.")
     origin = tuple(parse_floats(args.origin, "--origin", 3)) if args.origin else None
     city = maps.random_city(
         nx, ny, nz, args.density,
@@ -140,9 +153,24 @@ def _generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def check_grid_options(resolution: float, vertical_resolution: float | None,
+                       ceiling_agl: float | None = None) -> None:
+    """--resolution, --vertical-resolution and --ceiling-agl within what a map may hold
+    (maps.SCALAR_RANGES), checked before anything is computed (InputError)."""
+    for option, key, value in (("--resolution", "resolution", resolution),
+                               ("--vertical-resolution", "vertical_resolution",
+                                vertical_resolution),
+                               ("--ceiling-agl", "ceiling_agl", ceiling_agl)):
+        if value is not None:
+            low, high, unit = maps.SCALAR_RANGES[key]
+            check_range(value, option, unit, low, high)
+
+
 def _parse_size(text: str) -> tuple[int, int, int]:
     parts = text.lower().split("x")
-    if len(parts) != 3 or not all(p.strip().isdigit() and int(p) > 0 for p in parts):
+    # ASCII digits only ("²".isdigit() is true), and short: the voxel limit refuses the rest.
+    if len(parts) != 3 or not all(p.strip().isascii() and p.strip().isdigit()
+                                  and len(p.strip()) <= 12 and int(p) > 0 for p in parts):
         raise InputError(
             f"--size takes NXxNYxNZ, three whole numbers > 0 such as 200x200x40, got {text!r}."
         )

@@ -9,9 +9,16 @@ from __future__ import annotations
 import argparse
 
 from ecoflight_companion import geoimport, maps
-from ecoflight_companion.cli.common import parse_floats
-from ecoflight_companion.cli.map import Handler, subcommand
+from ecoflight_companion.cli.common import check_range, parse_floats
+from ecoflight_companion.cli.map import Handler, check_grid_options, subcommand
 from ecoflight_companion.maps import DEFAULT_CEILING_AGL_M
+
+#: Largest building height, metres (the tallest, Burj Khalifa, is 828 m), and level height
+#: (a storey is 2-10 m; a hall 20 m): larger values are typos.
+MAX_BUILDING_M = 1000.0
+MAX_LEVEL_M = 20.0
+#: Largest --margin of open ground around the buildings, metres.
+MAX_MARGIN_M = 10_000.0
 
 
 def _add_grid_options(parser: argparse.ArgumentParser) -> None:
@@ -37,8 +44,10 @@ def _wrote(args: argparse.Namespace, city: maps.ObstacleMap, summary: str) -> in
 def _configure_geojson(parser: argparse.ArgumentParser) -> Handler:
     parser.add_argument("file", help="GeoJSON of buildings (Overpass turbo, osmium, osmtogeojson export)")
     parser.add_argument("--bbox", help="lat0,lon0,lat1,lon1: keep only this box (the map covers it)")
-    parser.add_argument("--default-height", type=float, default=geoimport.DEFAULT_HEIGHT_M,
-                        help=f"height of a building without tags, m (default {geoimport.DEFAULT_HEIGHT_M:g})")
+    parser.add_argument("--default-height", type=float,
+                        default=getattr(geoimport, "DEFAULT_HEIGHT_M", None),
+                        help="one fixed height for every building without height or levels "
+                             "tags, m (default: guessed from the file's tagged buildings)")
     parser.add_argument("--level-height", type=float, default=geoimport.DEFAULT_LEVEL_HEIGHT_M,
                         help=f"metres per building level (default {geoimport.DEFAULT_LEVEL_HEIGHT_M:g})")
     parser.add_argument("--margin", type=float, default=geoimport.DEFAULT_MARGIN_M,
@@ -51,6 +60,13 @@ def _configure_geojson(parser: argparse.ArgumentParser) -> Handler:
 
 
 def _from_geojson(args: argparse.Namespace) -> int:
+    check_grid_options(args.resolution, args.vertical_resolution, args.ceiling_agl)
+    if args.default_height is not None:
+        check_range(args.default_height, "--default-height", "metres", 0.0, MAX_BUILDING_M,
+                    low_open=True)
+    check_range(args.level_height, "--level-height", "metres", 0.0, MAX_LEVEL_M, low_open=True)
+    check_range(args.margin, "--margin", "metres", 0.0, MAX_MARGIN_M)
+    check_range(args.datum_alt, "--datum-alt", "metres AMSL", *maps.ORIGIN_ALT_RANGE_M)
     bbox = tuple(parse_floats(args.bbox, "--bbox", 4)) if args.bbox else None
     city, report = geoimport.geojson_to_map(
         geoimport.read_geojson(args.file),
@@ -64,7 +80,10 @@ def _from_geojson(args: argparse.Namespace) -> int:
         vertical_resolution_m=args.vertical_resolution,
         ceiling_agl_m=args.ceiling_agl,
     )
-    return _wrote(args, city, report.summary())
+    summary = report.summary()
+    if report.guessed:  # say which heights are guesses, and on what they rest
+        summary += f"\n{report.guess_summary()}; their cells are marked in the map's 'guessed' layer"
+    return _wrote(args, city, summary)
 
 
 @subcommand("from-geotiff", "resample a surface model GeoTIFF (and a terrain model) into a map")
@@ -76,6 +95,7 @@ def _configure_geotiff(parser: argparse.ArgumentParser) -> Handler:
 
 
 def _from_geotiff(args: argparse.Namespace) -> int:
+    check_grid_options(args.resolution, args.vertical_resolution, args.ceiling_agl)
     city, report = geoimport.geotiff_to_map(
         args.dsm,
         args.dtm,

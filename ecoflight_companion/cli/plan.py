@@ -3,10 +3,11 @@
     ecoflight-plan --map city.npz --start 5,5,10 --goal 180,150,20 [--algorithm NAME | --compare]
                    [--model rotorcraft|paper] [--profile FILE] [--wind E,N] [--speed auto|M]
                    [--clearance M] [--margin M] [--plot out.png] [--json]
-                   [--out missions/NAME.plan|NAME.waypoints|DIR [--flavour px4|ardupilot]
-                    [--end land|loiter|rtl]]
+                   [--out missions/NAME.plan|NAME.waypoints|DIR [--overwrite]
+                    [--flavour px4|ardupilot] [--end land|loiter|rtl]]
 
 No vehicle, no origin needed: a map with just `heights` and `resolution` plans.
+Every option is checked against the map and the profile before planning.
 """
 
 from __future__ import annotations
@@ -22,15 +23,22 @@ from ecoflight_companion import energy, maps
 from ecoflight_companion.cli.common import (
     PROFILE_HELP,
     ArgumentParser,
+    check_range,
+    check_wind,
     parse_floats,
     parse_speed,
     parse_triple,
     run,
 )
-from ecoflight_companion.errors import InputError
+from ecoflight_companion.errors import InputError, MissionError
 from ecoflight_companion.mission import ENDINGS, FLAVOURS
-from ecoflight_companion.missionfiles import default_mission_path, write_mission_file
-from ecoflight_companion.planning import ALGORITHMS, PlanResult, plan
+from ecoflight_companion.missionfiles import reserve_mission_path, write_mission_file
+from ecoflight_companion.planning import ALGORITHMS, PlanResult, check_speed, plan
+
+#: Largest --margin, metres: a horizontal margin covers the position error (a few metres
+#: of GNSS, 10-20 m in an urban canyon) and the drone's size; 50 m is past any of them,
+#: and the dilation's cost grows with the square of the margin in cells.
+MAX_MARGIN_M = 50.0
 
 EXIT_CODES = """exit status:
   0  planned
@@ -62,16 +70,19 @@ def build_parser() -> ArgumentParser:
     add("--speed", default="auto", metavar="auto|M",
         help="cruise speed in m/s, or auto to choose it with the path (default)")
     add("--clearance", type=float, default=2.0, metavar="M",
-        help="vertical clearance above obstacles in m (default 2)")
+        help="vertical clearance above obstacles in m, from 0 to below the map's ceiling "
+        "(default 2)")
     add("--margin", type=float, default=1.0, metavar="M",
-        help="horizontal safety margin around obstacles in m (default 1)")
+        help=f"horizontal safety margin around obstacles in m, from 0 to {MAX_MARGIN_M:g} and "
+        "at most half the map's narrower side (default 1)")
     add("--plot", metavar="PNG", help="draw the city (top view, side profile) with the paths")
     add("--json", action="store_true",
         help="print a JSON object (a list with --compare) instead of text")
     add("--out", metavar="PATH",
         help="also write the (first) plan's mission: NAME.plan (QGroundControl), "
         "NAME.waypoints (WPL 110), or a directory for a fresh name from map, goal and time; "
-        "an existing file is never overwritten (needs a map with an origin)")
+        "an existing file is refused unless --overwrite (needs a map with an origin)")
+    add("--overwrite", action="store_true", help="replace an existing --out NAME.plan file")
     add("--flavour", default="px4", choices=FLAVOURS,
         help="autopilot the --out mission is for (default px4)")
     add("--end", default="land", choices=ENDINGS,
@@ -81,8 +92,9 @@ def build_parser() -> ArgumentParser:
 
 def write_mission(city: maps.ObstacleMap, map_path: str, model: energy.EnergyModel,
                   result: PlanResult, args: argparse.Namespace,
-                  wind: tuple[float, float]) -> Path:
-    """Write `result` as a mission taking off from the ground under its start."""
+                  wind: tuple[float, float], goal: tuple[float, float, float]) -> Path:
+    """Write `result` as a mission taking off from the ground under its start; a
+    directory --out gets a fresh name from the map and `goal` as given."""
     # The pipeline pulls in MAVSDK: only when a mission is asked for.
     from ecoflight_companion.pipeline import mission_for_plan
 
@@ -95,9 +107,45 @@ def write_mission(city: maps.ObstacleMap, map_path: str, model: energy.EnergyMod
                                flavour=args.flavour, wind=wind)
     out = Path(args.out)
     if out.suffix not in (".plan", ".waypoints"):
-        out = default_mission_path(out, map_path, result.waypoints_m[-1],
-                                   datetime.now(timezone.utc))
-    return write_mission_file(mission, out)
+        # Created empty at once: the name is this run's, and it is written over below.
+        out = reserve_mission_path(out, map_path, goal, datetime.now(timezone.utc))
+        return write_mission_file(mission, out, overwrite=True)
+    return write_mission_file(mission, out, overwrite=args.overwrite)
+
+
+def check_options(city: maps.ObstacleMap, profile: energy.DroneProfile, model,
+                  args: argparse.Namespace, wind: tuple[float, float],
+                  speed: str | float) -> None:
+    """The options against the map and the profile, before any planning (InputError)."""
+    check_wind(wind, profile)
+    check_speed(speed, model)
+    check_range(args.clearance, "--clearance", "metres", 0.0, city.ceiling_agl,
+                high_open=True)
+    width_m, depth_m, _ = city.extent_m
+    check_range(args.margin, "--margin", "metres", 0.0,
+                min(MAX_MARGIN_M, min(width_m, depth_m) / 2.0))
+    if args.out:
+        out = Path(args.out)
+        if out.suffix in (".plan", ".waypoints"):
+            if out.exists() and not args.overwrite:
+                raise MissionError(f"--out {out} exists already and is not overwritten; give "
+                                   "another name, a directory (for a fresh name) or --overwrite.")
+            if out.is_dir():
+                raise MissionError(f"--out {out} is a directory; expected a file name or a "
+                                   "directory without the .plan/.waypoints ending.")
+        elif out.exists() and not out.is_dir():
+            raise MissionError(f"--out {out} is a file but neither .plan nor .waypoints; "
+                               "expected a directory or NAME.plan or NAME.waypoints.")
+        if args.algorithm == "direct" and not args.compare:
+            raise InputError("--out: the direct path ignores obstacles and is never a mission; "
+                             "choose another --algorithm.")
+        if city.origin is None:
+            raise InputError(f"--out: the map {args.map} has no 'origin' (lat_deg, lon_deg, "
+                             "alt_amsl_m), so its plan cannot become a mission; add one.")
+    if args.plot:
+        from ecoflight_companion.cli.plan_plot import check_plot_path
+
+        check_plot_path(args.plot)
 
 
 def battery_pct(result: PlanResult, profile: energy.DroneProfile) -> float:
@@ -151,6 +199,19 @@ def format_table(results: Sequence[PlanResult], profile: energy.DroneProfile) ->
     return "\n".join(rows)
 
 
+def guessed_report(city: maps.ObstacleMap, result: PlanResult) -> tuple[str, dict] | None:
+    """What the plan passes over whose height was guessed (a line and JSON fields), or None
+    for a map without guessed heights."""
+    if not city.guessed.any():
+        return None
+    crossed = maps.guessed_under(city, result.waypoints_m)
+    line = ("passes over no buildings of guessed height" if not crossed.buildings else
+            f"passes over {crossed.buildings} buildings of guessed height, lowest clearance "
+            f"{crossed.lowest_clearance_m:.1f} m")
+    return line, {"guessed_buildings": crossed.buildings,
+                  "guessed_lowest_clearance_m": crossed.lowest_clearance_m}
+
+
 def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
     start = parse_triple(args.start, "--start")
@@ -163,25 +224,32 @@ def _main(argv: Sequence[str] | None) -> int:
     profile = energy.load_profile(args.profile) if args.profile else energy.default_profile()
     model = energy.energy_model(args.model, profile)
     city = maps.load(args.map)
+    check_options(city, profile, model, args, wind, speed)
     algorithms = ALGORITHMS if args.compare else (args.algorithm,)
     results = [
         plan(city, start, goal, model, algorithm=name, speed=speed,
              clearance_m=args.clearance, margin_m=args.margin, wind=wind)
         for name in algorithms
     ]
-    mission_path = write_mission(city, args.map, model, results[0], args, wind) if args.out \
-        else None
+    mission_path = (write_mission(city, args.map, model, results[0], args, wind, goal)
+                    if args.out else None)
     if args.plot:
         from ecoflight_companion.cli.plan_plot import plot_paths  # matplotlib only when asked
 
         plot_paths(city, results, args.plot)
+    guessed = [guessed_report(city, r) for r in results]
     if args.json:
-        objects = [report(r, profile) for r in results]
+        objects = [report(r, profile) | (g[1] if g else {}) for r, g in zip(results, guessed)]
         print(json.dumps(objects if args.compare else objects[0]))
     elif args.compare:
         print(format_table(results, profile))
+        for r, g in zip(results, guessed):
+            if g:
+                print(f"{r.algorithm} {g[0]}")
     else:
         print(format_result(results[0], profile))
+        if guessed[0]:
+            print(guessed[0][0])
     if args.plot and not args.json:
         print(f"plot written to {args.plot}")
     if mission_path and not args.json:

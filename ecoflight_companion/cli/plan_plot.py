@@ -37,6 +37,19 @@ def _along_m(points: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(steps)])
 
 
+def check_plot_path(path: str | Path) -> None:
+    """Refuse, before any planning, a --plot file matplotlib cannot write (InputError)."""
+    formats = plt.figure().canvas.get_supported_filetypes()
+    plt.close("all")
+    extension = Path(path).suffix.lower().lstrip(".")
+    if extension not in formats:
+        raise InputError(f"--plot {path}: the picture's format is chosen by its ending; "
+                         f"expected one of {', '.join('.' + f for f in sorted(formats))}.")
+    if Path(path).is_dir():
+        raise InputError(f"--plot {path} is a directory; expected a file name such as "
+                         "paths.png.")
+
+
 def plot_paths(city: maps.ObstacleMap, results: Sequence[PlanResult], path: str | Path) -> None:
     """Write a PNG with the top view and the side profile of `results`.
 
@@ -83,5 +96,7 @@ def plot_paths(city: maps.ObstacleMap, results: Sequence[PlanResult], path: str 
         fig.savefig(path, dpi=120)
     except OSError as error:
         raise InputError(f"--plot {path}: cannot write the picture ({error.strerror}).") from None
+    except ValueError as error:  # a format matplotlib does not know
+        raise InputError(f"--plot {path}: cannot write the picture ({error}).") from None
     finally:
         plt.close(fig)

@@ -13,12 +13,14 @@ True
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import time
 from typing import Sequence
 
 from ecoflight_companion import maps
 from ecoflight_companion.energy import EnergyModel, Wind
-from ecoflight_companion.errors import PlanInputError
+from ecoflight_companion.errors import NoPathError, PlanInputError
 from ecoflight_companion.planning.baselines import (
     plan_direct,
     plan_direct_astar,
@@ -28,6 +30,7 @@ from ecoflight_companion.planning.baselines import (
 from ecoflight_companion.planning.ecoflight import plan_ecoflight
 from ecoflight_companion.planning.problem import Problem, make_problem
 from ecoflight_companion.planning.result import PlanResult
+from ecoflight_companion.waypoints import ACCEPTANCE_RADIUS_M
 
 _PLANNERS = {
     "ecoflight": plan_ecoflight,
@@ -68,6 +71,7 @@ def plan(
     clearance_m: float = 2.0,
     margin_m: float = 1.0,
     wind: Wind | Sequence[float] | None = None,
+    acceptance_radius_m: float = ACCEPTANCE_RADIUS_M,
 ) -> PlanResult:
     """Plan a flight from start to goal (local ENU metres, snapped to their voxels).
 
@@ -79,18 +83,31 @@ def plan(
         Costs the lattice (EcoFlight) and every flight (all algorithms).
     algorithm : one of ALGORITHMS
     speed : "auto" (chosen with the path) or a cruise ground speed in m/s
-    clearance_m, margin_m : vertical clearance and horizontal margin around obstacles
+    clearance_m, margin_m : vertical clearance and horizontal margin around obstacles, m.
+        The lattice keeps them at voxel centres; every flown segment and corner cut keeps
+        them by distance to the buildings' columns (`waypoints.Keepout`).
     wind : energy.Wind or (east, north) m/s
+    acceptance_radius_m : the autopilot's waypoint acceptance radius, m (>= 0): corners are
+        placed so that a cut this deep keeps the margin, and no two waypoints are closer.
+        Give the mission the same radius (`PlanResult.acceptance_radius_m`).
 
     Returns
     -------
     PlanResult
+        Every flown segment and corner cut keeps the clearance and margin by
+        distance. When some corner of the least-energy path cannot be cut clear
+        (a tight turn in a street too narrow for the acceptance radius), the
+        plan is made again on a lattice whose every voxel is a safe corner
+        (clearance and margin grown by the radius; start and goal joined to it
+        vertically, `Problem.widened`); if that fails too, the first plan is
+        returned with `unresolved["chords"]` > 0, which a caller that flies it
+        must refuse.
 
     Raises
     ------
     PlanInputError
-        Unknown algorithm, unusable speed, start or goal outside the map,
-        inside an obstacle or its margin, or above the ceiling.
+        Unknown algorithm, unusable speed or acceptance radius, start or goal
+        outside the map, inside an obstacle or its margin, or above the ceiling.
     NoPathError
         No legal path joins them (the message says why).
     """
@@ -99,9 +116,26 @@ def plan(
             f"The algorithm {algorithm!r} is unknown; expected one of {', '.join(ALGORITHMS)}."
         )
     speed = check_speed(speed, model)
+    started = time.perf_counter()
     problem = make_problem(obstacle_map, start_m, goal_m, model,
-                           clearance_m=clearance_m, margin_m=margin_m, wind=wind)
-    return _PLANNERS[algorithm](problem, speed)
+                           clearance_m=clearance_m, margin_m=margin_m, wind=wind,
+                           acceptance_radius_m=acceptance_radius_m)
+    result = _PLANNERS[algorithm](problem, speed)
+    if result.is_bound or not result.unresolved.get("chords"):
+        return result
+    # Some corner could not be cut clear on this path (a tight turn in a narrow street):
+    # plan again on the lattice where every voxel is a safe corner (`Problem.widened`).
+    wide = problem.widened()
+    if wide is None:
+        return result
+    try:
+        second = _PLANNERS[algorithm](wide, speed)
+    except NoPathError:
+        return result
+    if second.unresolved.get("chords"):
+        return result
+    return dataclasses.replace(second, expansions=result.expansions + second.expansions,
+                               planning_s=time.perf_counter() - started)
 
 
 __all__ = ["plan", "PlanResult", "ALGORITHMS", "Problem", "make_problem", "check_speed"]

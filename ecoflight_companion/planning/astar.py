@@ -3,9 +3,10 @@
 Everything here works on flat arrays: the column occupancy (int32
 ``min_free_iz``/``max_free_iz`` per column, the voxel rule of `maps.occupancy`),
 a float64 cost table per move (``[1, 26]`` or ``[nz, 26]`` in `lattice.MOVES`
-order) and a heuristic given as the vertices of a polytope (see
-`heuristic_vertices`). The search keeps one uint8 state and one float64 g-score
-and one int32 heap position per voxel of the search box (fresh pages, so only
+order, turned into exact integers for the search) and a heuristic given as the
+vertices of a polytope (see `heuristic_vertices`) with integer corrections. The
+search keeps one uint8 state and one int64 g-score and one int32 heap position
+per voxel of the search box (fresh pages, so only
 the voxels a search touches take memory), and an array 4-ary heap with
 decrease-key: no Python object per node, no dictionary of visited nodes.
 
@@ -17,10 +18,41 @@ a point or an edge), so a lattice path never cuts a blocked corner and each of
 its edges is a clear segment for the exact voxel traversal.
 
 The edge cost of a move is taken at the layer of the voxel it leaves.
+
+Exact, deterministic order (issue 16). The search runs on integer costs: the
+table is quantised to fixed point once per search (`integer_costs`: the
+largest entry becomes 12 * 2**COST_BITS, every entry a multiple of 12), and
+the heuristic is the same LP bound computed exactly in integers from those
+costs (`integer_octant_vertices`: a dual vertex y = A^-1 c of a 3 x 3 move
+matrix A has denominators dividing det A, which divides 12, so with costs
+that are multiples of 12 every vertex is an integer vector), raised where the
+LP is fractional by Gomory's group relaxation (`group_corrections`: a parity
+term per vertex, looked up by d mod q). g, h and f = g + h are then exact
+int64 sums: no rounding, no fastmath, no slack, and h is admissible and
+consistent exactly. The heap orders by (f, h, node index): least f, compared
+exactly; among equal f the smallest h, i.e. the largest g (the node deepest
+along the plateau, so a straight run in open space costs one expansion per
+cell), h compared to 2**-30 of h(start) so that it shares one int64 word with
+the node (`_tie`); then the smaller brick-order index. That is a total order,
+so the path does not depend on how the heap is built either. Ties in g keep
+the parent found first. So the
+same table gives the same path, bit for bit, on every machine and every run.
+(The float table itself comes from `energy`; astar makes no promise for
+tables that differ in their last bits, though the quantisation absorbs most
+such differences.)
+
+The path returned is optimal for the quantised costs; its cost (`SearchResult.cost`)
+is summed from the float table. Quantising moves each edge by at most half a
+unit (unit = max cost * 2**-COST_BITS), so that cost is within
+unit / min cost relative (below 2e-11 for the tables of `energy`, whose
+max/min ratio stays under 20) of the float optimum. If a g-score could
+overflow int64 (a path of some 3e5 max-cost edges), the search is rerun at a
+precision that cannot.
 """
 
 from __future__ import annotations
 
+import functools
 import mmap
 from dataclasses import dataclass
 
@@ -33,9 +65,18 @@ _CLOSED = np.uint8(0x80)
 _PARENT = np.uint8(0x1F)  # low bits: 0 unseen, k+1 reached by move k, _START
 _START = np.uint8(31)
 
-#: Relative slack that makes the heuristic strictly below the bound it proves
-#: (so floating-point rounding in h can never break admissibility or consistency).
+#: Relative slack that makes the float heuristic (`heuristic_vertices`) strictly below the
+#: bound it proves (so floating-point rounding in h can never break admissibility).
 HEURISTIC_SLACK = 1e-9
+
+#: Fixed-point precision of the search: the largest edge cost becomes 12 * 2**COST_BITS.
+COST_BITS = 40
+#: Every vertex of the dual polytope times this is an integer vector (|det| of a 3 x 3
+#: matrix of moves is 1, 2, 3 or 4).
+_DUAL_DENOMINATOR = 12
+#: A g-score above this makes the search stop (code -3) and rerun at a precision at which
+#: g <= 2**62 is certain, so g + h never overflows int64.
+_G_LIMIT = 1 << 62
 
 
 @dataclass(frozen=True)
@@ -153,6 +194,13 @@ def _dual_vertices(cost_table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 _TRIPLES = np.array(
     [(i, j, k) for i in range(26) for j in range(i + 1, 26) for k in range(j + 1, 26)]
 )
+_ROWS = MOVES.astype(np.int64)[_TRIPLES]  # [T, 3, 3]: the three moves of each triple
+#: Columns of adj(A) for each triple's matrix A (rows = moves): cross products of its rows.
+_COFACTORS = (np.cross(_ROWS[:, 1], _ROWS[:, 2]), np.cross(_ROWS[:, 2], _ROWS[:, 0]),
+              np.cross(_ROWS[:, 0], _ROWS[:, 1]))
+_DETS = np.einsum("ti,ti->t", _ROWS[:, 0], _COFACTORS[0])  # exact integer determinants
+if np.any(_DUAL_DENOMINATOR % np.abs(_DETS[_DETS != 0])):
+    raise AssertionError("a move determinant does not divide 12")
 
 
 def octant_vertices(cost_table: np.ndarray) -> np.ndarray:
@@ -183,12 +231,128 @@ def octant_vertices(cost_table: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True, fastmath=True, inline="always")
-def _heuristic(dx: float, dy: float, dz: float, vx, vy, vz) -> float:
+def integer_costs(cost_table: np.ndarray, bits: int = COST_BITS) -> np.ndarray:
+    """The table in the search's fixed point: int64, same shape, every entry a multiple of 12.
+
+    c -> 12 * max(1, rint(c * 2**bits / max c)). Monotone in c (so the layer
+    minimum commutes with it) and exact IEEE arithmetic: the same table gives
+    the same integers on every machine.
+    """
+    table = np.asarray(cost_table, dtype=np.float64)
+    if not np.all(np.isfinite(table)) or table.min() <= 0.0:
+        raise ValueError("every edge cost must be positive and finite")
+    scale = float(2**bits) / float(table.max())
+    units = np.maximum(np.rint(table * scale), 1.0).astype(np.int64)
+    return units * _DUAL_DENOMINATOR
+
+
+def _integer_vertices(int_table: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(layer-minimum costs [26], vertices [V, 3], tight bool [V, 26]) of P, exactly."""
+    costs = np.asarray(int_table, dtype=np.int64).reshape(-1, 26).min(axis=0)
+    if costs.min() <= 0 or np.any(costs % _DUAL_DENOMINATOR):
+        raise ValueError("integer costs must be positive multiples of 12")
+    b = costs[_TRIPLES]  # [T, 3]
+    c0, c1, c2 = _COFACTORS
+    regular = _DETS != 0
+    num = c0 * b[:, 0:1] + c1 * b[:, 1:2] + c2 * b[:, 2:3]  # det * y (Cramer)
+    y = num[regular] // _DETS[regular, None]  # exact: det divides every cost
+    if np.any(y * _DETS[regular, None] != num[regular]):
+        raise AssertionError("a dual vertex is not integral")
+    moves = MOVES.astype(np.int64)
+    feasible = np.all(y @ moves.T <= costs, axis=1)
+    vertices = np.unique(y[feasible], axis=0)
+    return costs, vertices, vertices @ moves.T == costs
+
+
+def integer_octant_vertices(int_table: np.ndarray) -> np.ndarray:
+    """`octant_vertices` in exact integers, for costs from `integer_costs`: int64 [8, Vmax, 3].
+
+    For every triple of moves with det A != 0, y = adj(A) c / det(A) (Cramer, in
+    integers); det A divides 12 and every cost is a multiple of 12, so y is an
+    integer vector; y is a vertex iff m_k . y <= c_k for all k (exact). h(d) =
+    max(0, max over the octant's rows of d . y) is then the LP bound exactly:
+    admissible and consistent with no slack, and the same on every machine.
+    """
+    _, vertices, tight = _integer_vertices(int_table)
+    moves = MOVES.astype(np.int64)
+    rows = []
+    for o in range(8):
+        signs = np.array([-1 if o & 4 else 1, -1 if o & 2 else 1, -1 if o & 1 else 1])
+        against = (moves * signs) < 0  # [26, 3]
+        dropped = np.array([
+            t.any() and bool(np.any(np.all(against[t], axis=0))) for t in tight
+        ])
+        rows.append(vertices[~dropped])
+    out = np.zeros((8, max(len(r) for r in rows), 3), dtype=np.int64)
+    for o, r in enumerate(rows):
+        out[o, :len(r)] = r
+    return out
+
+
+def group_corrections(int_table: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+    """The LP bound's integer corrections (Gomory's group relaxation): (q, W [n, 3], G [n, q**3]).
+
+    The LP bound d . y of a vertex y is exact only when d is an integer
+    combination of the moves tight at y. For any path from d's node to the goal,
+    using move k n_k times, cost = sum c_k n_k = d . y + sum r_k n_k with reduced
+    costs r_k = c_k - m_k . y >= 0, and sum n_k m_k = d, so in particular
+    sum n_k m_k = d (mod q) on every axis. Hence
+
+        cost >= d . y + G_y(d mod q),  G_y(e) = min { sum r_k n_k : n >= 0, sum n_k m_k = e mod q },
+
+    the shortest path from 0 to e in the torus (Z_q)^3 whose step m_k costs r_k.
+    For each vertex whose tight moves generate a proper sublattice of Z^3 (of
+    index D, which divides 12: a gcd of determinants), G_y is not zero; q is the
+    lcm of those D (then q Z^3 lies inside every such sublattice, so the torus
+    loses nothing). The heuristic is max(LP bound, max over W of d . y + G_y(d mod q)).
+
+    Admissible: each term is a lower bound on every path, as above. Consistent:
+    for a move k from d to d - m_k, G_y(e) <= G_y(e - m_k) + r_k (a shortest
+    path), so d . y + G_y(e) <= c_k + (d - m_k) . y + G_y(e - m_k); a max of
+    consistent functions is consistent; and every term is 0 at d = 0. All in
+    exact integers. In open space this closes the LP's parity gaps (the goal two
+    layers down and one row aside cannot be reached by "half" diagonal moves),
+    so A* walks a straight optimal run with one expansion per cell.
+
+    Returns q = 1 and empty arrays when no vertex needs a correction.
+    """
+    costs, vertices, tight = _integer_vertices(int_table)
+    index = np.array([np.gcd.reduce(np.abs(_DETS[t[_TRIPLES].all(axis=1)])) for t in tight])
+    needs = index > 1
+    if not needs.any():
+        return 1, np.zeros((0, 3), dtype=np.int64), np.zeros((0, 1), dtype=np.int64)
+    q = int(np.lcm.reduce(index[needs]))
+    w = vertices[needs]
+    reduced = costs[None, :] - w @ MOVES.astype(np.int64).T  # [n, 26], >= 0, 0 where tight
+    unreached = np.iinfo(np.int64).max // 4
+    g = np.full((len(w), q, q, q), unreached, dtype=np.int64)
+    g[:, 0, 0, 0] = 0
+    while True:  # Bellman-Ford on the torus: at most q**3 rounds, a handful in practice
+        before = g.copy()
+        for k, m in enumerate(MOVES.astype(np.int64)):
+            step = np.roll(g, shift=tuple(m), axis=(1, 2, 3)) + reduced[:, k, None, None, None]
+            np.minimum(g, step, out=g)
+        if np.array_equal(g, before):
+            break
+    if g.max() >= unreached:
+        raise AssertionError("the moves do not reach every residue")
+    return q, w, g.reshape(len(w), -1)
+
+
+@njit(cache=True, inline="always")
+def _heuristic(dx, dy, dz, vx, vy, vz, w, corr, q):
+    """max(0, LP bound over d's octant rows, corrected terms of `group_corrections`): int64."""
     o = (4 if dx < 0 else 0) + (2 if dy < 0 else 0) + (1 if dz < 0 else 0)
-    best = 0.0
+    best = 0
     for i in range(vx.shape[1]):
         best = max(best, dx * vx[o, i] + dy * vy[o, i] + dz * vz[o, i])
+    if w.shape[0] > 0:
+        if q & (q - 1) == 0:  # a power of two (2 or 4, the usual): masks, exact for negatives
+            e = ((dx & (q - 1)) * q + (dy & (q - 1))) * q + (dz & (q - 1))
+        else:
+            e = ((dx % q) * q + dy % q) * q + dz % q  # Python %: in [0, q)
+        for i in range(w.shape[0]):
+            best = max(best, dx * w[i, 0] + dy * w[i, 1] + dz * w[i, 2] + corr[i, e])
     return best
 
 
@@ -221,68 +385,92 @@ def _flat(lx, ly, lz, sbx, sby):
     return _x_part(lx, sbx) + _y_part(ly, sbx) + _z_part(lz, sbx, sby)
 
 
-# A 4-ary min-heap of (key, node) with where[node] = its position, so an
+# A 4-ary min-heap of (f, tie) with where[node] = its position, so an
 # improved node moves up in place instead of leaving a stale duplicate (lazy
 # deletion popped three stale entries per expansion here). Four children
-# instead of two halve the depth; their keys share a cache line or two.
+# instead of two halve the depth; their keys share a cache line. The order is
+# lexicographic on two int64 words: f, then tie = (h >> shift) << 31 | node,
+# which orders equal f by smaller h (larger g; h to 2**-30 of h(start), see
+# `_tie`), then by the node index: a total order, so the heap pops the same
+# node on every machine, and 16 bytes an entry (the node is the low bits).
+
+_NODE_BITS = 31
+_NODE_MASK = (1 << _NODE_BITS) - 1
+_TIE_H_MAX = (1 << 32) - 1
+
+
+@njit(cache=True, inline="always")
+def _tie(h, shift, node):
+    """The second word of a key: h (coarsened by shift, saturated at 32 bits), then the node."""
+    return (min(h >> shift, _TIE_H_MAX) << _NODE_BITS) | node
+
+
+@njit(cache=True, inline="always")
+def _precedes(fa, ta, fb, tb):
+    """(fa, ta) < (fb, tb) lexicographically (branch-free)."""
+    return (fa < fb) | ((fa == fb) & (ta < tb))
+
+
+@njit(cache=True, inline="always")
+def _first(keys, a, b):
+    """Whichever of heap positions a, b holds the smaller key."""
+    return a if _precedes(keys[2 * a], keys[2 * a + 1], keys[2 * b], keys[2 * b + 1]) else b
 
 
 @njit(cache=True)
-def _sift_up(keys, nodes, where, pos):
-    key = keys[pos]
-    node = nodes[pos]
+def _sift_up(keys, where, pos):
+    f = keys[2 * pos]
+    t = keys[2 * pos + 1]
     while pos > 0:
         parent = (pos - 1) >> 2
-        if keys[parent] <= key:
+        if not _precedes(f, t, keys[2 * parent], keys[2 * parent + 1]):
             break
-        keys[pos] = keys[parent]
-        nodes[pos] = nodes[parent]
-        where[nodes[pos]] = pos
+        keys[2 * pos] = keys[2 * parent]
+        keys[2 * pos + 1] = keys[2 * parent + 1]
+        where[keys[2 * pos + 1] & _NODE_MASK] = pos
         pos = parent
-    keys[pos] = key
-    nodes[pos] = node
-    where[node] = pos
+    keys[2 * pos] = f
+    keys[2 * pos + 1] = t
+    where[t & _NODE_MASK] = pos
 
 
 @njit(cache=True)
-def _sift_down(keys, nodes, where, size):
-    key = keys[0]
-    node = nodes[0]
+def _sift_down(keys, where, size):
+    f = keys[0]
+    t = keys[1]
     pos = 0
     while True:
         first = 4 * pos + 1
         if first >= size:
             break
-        if first + 4 <= size:  # all four children: a tournament the compiler makes branch-free
-            a = first if keys[first] <= keys[first + 1] else first + 1
-            b = first + 2 if keys[first + 2] <= keys[first + 3] else first + 3
-            child = a if keys[a] <= keys[b] else b
+        if first + 4 <= size:  # all four children: a tournament
+            child = _first(keys, _first(keys, first, first + 1), _first(keys, first + 2, first + 3))
         else:
             child = first
             for c in range(first + 1, size):
-                if keys[c] < keys[child]:
-                    child = c
-        if keys[child] >= key:
+                child = _first(keys, child, c)
+        if not _precedes(keys[2 * child], keys[2 * child + 1], f, t):
             break
-        keys[pos] = keys[child]
-        nodes[pos] = nodes[child]
-        where[nodes[pos]] = pos
+        keys[2 * pos] = keys[2 * child]
+        keys[2 * pos + 1] = keys[2 * child + 1]
+        where[keys[2 * pos + 1] & _NODE_MASK] = pos
         pos = child
-    keys[pos] = key
-    nodes[pos] = node
-    where[node] = pos
+    keys[2 * pos] = f
+    keys[2 * pos + 1] = t
+    where[t & _NODE_MASK] = pos
 
 
 @njit(cache=True)
-def _search_box(min_free, max_free, box, cost, moves, needs, vx, vy, vz, start, goal, state, g,
-                where, limit):
+def _search_box(min_free, max_free, box, cost, moves, needs, vx, vy, vz, w, corr, q, start, goal,
+                state, g, where, limit, g_limit):
     """A* inside box = (x0, x1, y0, y1, z0, z1, sbx, sby); voxels outside are blocked.
 
-    start/goal: global (ix, iy, iz); vx/vy/vz: `octant_vertices` by axis.
-    state/g/where: zeroed uint8 / uninitialised float64 / uninitialised int32
-    arrays indexed by `_flat` (brick order). Stops after `limit`
-    expansions (limit <= 0: never). Returns (goal index, or -1 when the region
-    is exhausted, or -2 at the limit; expansions).
+    start/goal: global (ix, iy, iz); cost: int64 [layers, 26] from `integer_costs`;
+    vx/vy/vz: `integer_octant_vertices` by axis; w/corr/q: `group_corrections`.
+    state/g/where: zeroed uint8 / uninitialised int64 / uninitialised int32 arrays
+    indexed by `_flat` (brick order). Stops after `limit` expansions (limit <= 0:
+    never). Returns (goal index, or -1 when the region is exhausted, -2 at the
+    limit, -3 when a g-score passed g_limit; expansions).
     """
     x0, x1, y0, y1, z0, z1 = box[0], box[1], box[2], box[3], box[4], box[5]
     sbx, sby = box[6], box[7]
@@ -296,23 +484,25 @@ def _search_box(min_free, max_free, box, cost, moves, needs, vx, vy, vz, start, 
     t = _flat(goal[0] - x0, goal[1] - y0, goal[2] - z0, sbx, sby)
 
     capacity = 1 << 16
-    keys = np.empty(capacity, dtype=np.float64)
-    nodes = np.empty(capacity, dtype=np.int32)
-    g[s] = 0.0
+    keys = np.empty(2 * capacity, dtype=np.int64)  # (f = g + h, `_tie`) of each entry
+    g[s] = 0
     state[s] = _START
-    keys[0] = _heuristic(
-        float(goal[0] - start[0]), float(goal[1] - start[1]), float(goal[2] - start[2]), vx, vy, vz
-    )
-    nodes[0] = np.int32(s)
+    h0 = _heuristic(goal[0] - start[0], goal[1] - start[1], goal[2] - start[2], vx, vy, vz,
+                    w, corr, q)
+    shift = 0  # h >> shift < 2**30 at the start: the tie word keeps h to 2**-30 of h(start)
+    while (h0 >> shift) >= (1 << 30):
+        shift += 1
+    keys[0] = h0
+    keys[1] = _tie(h0, shift, s)
     size = 1
     expansions = 0
     while size > 0:
-        idx = nodes[0]
+        idx = keys[1] & _NODE_MASK
         size -= 1
         if size > 0:
-            keys[0] = keys[size]
-            nodes[0] = nodes[size]
-            _sift_down(keys, nodes, where, size)
+            keys[0] = keys[2 * size]
+            keys[1] = keys[2 * size + 1]
+            _sift_down(keys, where, size)
         state[idx] |= _CLOSED
         expansions += 1
         if idx == t:
@@ -350,9 +540,9 @@ def _search_box(min_free, max_free, box, cost, moves, needs, vx, vy, vz, start, 
                         free |= bit << 2
         gcur = g[idx]
         layer = iz if layered else 0
-        gx = float(goal[0] - ix)
-        gy = float(goal[1] - iy)
-        gz = float(goal[2] - iz)
+        gx = goal[0] - ix
+        gy = goal[1] - iy
+        gz = goal[2] - iz
         for k in range(26):
             if free & needs[k] != needs[k]:
                 continue
@@ -364,27 +554,27 @@ def _search_box(min_free, max_free, box, cost, moves, needs, vx, vy, vz, start, 
             if st & _PARENT:  # open: decrease its key in place (h unchanged)
                 old = g[n]
                 if ng >= old:
-                    continue
+                    continue  # an equal g keeps the parent found first
                 g[n] = ng
                 state[n] = np.uint8(k + 1)
                 p = where[n]
-                keys[p] += ng - old
-                _sift_up(keys, nodes, where, p)
+                keys[2 * p] -= old - ng
+                _sift_up(keys, where, p)
                 continue
+            if ng > g_limit:
+                return -3, expansions
             g[n] = ng
             state[n] = np.uint8(k + 1)
-            f = ng + _heuristic(gx - moves[k, 0], gy - moves[k, 1], gz - moves[k, 2], vx, vy, vz)
+            h = _heuristic(gx - moves[k, 0], gy - moves[k, 1], gz - moves[k, 2], vx, vy, vz,
+                           w, corr, q)
             if size == capacity:
                 capacity *= 2
-                grown_keys = np.empty(capacity, dtype=np.float64)
-                grown_nodes = np.empty(capacity, dtype=np.int32)
-                grown_keys[:size] = keys[:size]
-                grown_nodes[:size] = nodes[:size]
+                grown_keys = np.empty(2 * capacity, dtype=np.int64)
+                grown_keys[:2 * size] = keys[:2 * size]
                 keys = grown_keys
-                nodes = grown_nodes
-            keys[size] = f
-            nodes[size] = np.int32(n)
-            _sift_up(keys, nodes, where, size)
+            keys[2 * size] = ng + h
+            keys[2 * size + 1] = _tie(h, shift, n)
+            _sift_up(keys, where, size)
             size += 1
     return -1, expansions
 
@@ -427,6 +617,23 @@ def _fresh_pages(count: int, dtype) -> np.ndarray:
     return np.frombuffer(buf, dtype=dtype, count=count)
 
 
+@functools.lru_cache(maxsize=64)
+def _tables_for(costs_bytes: bytes):
+    costs = np.frombuffer(costs_bytes, dtype=np.int64)
+    q, w, corr = group_corrections(costs)
+    return integer_octant_vertices(costs), np.int64(q), w, corr
+
+
+def _heuristic_tables(int_table: np.ndarray, heuristic: bool):
+    """(octant vertices, q, W, G) for `_search_box`; zeros for h = 0. Cached by layer-min costs
+    (the detours of the baselines and the speed rounds repeat tables)."""
+    if not heuristic:
+        return (np.zeros((8, 1, 3), dtype=np.int64), np.int64(1),
+                np.zeros((0, 3), dtype=np.int64), np.zeros((0, 1), dtype=np.int64))
+    costs = np.ascontiguousarray(int_table.reshape(-1, 26).min(axis=0), dtype=np.int64)
+    return _tables_for(costs.tobytes())
+
+
 def full_box(occ) -> tuple[int, int, int, int, int, int]:
     """The search box covering the whole occupancy grid."""
     return (0, occ.nx, 0, occ.ny, 0, occ.nz)
@@ -453,7 +660,8 @@ def lattice_search(
     cost_table : float64 [26] or [nz, 26]
         Edge cost per move in `lattice.MOVES` order (per layer of the voxel left).
     heuristic : bool, optional
-        The LP bound of `heuristic_vertices` (default), or h = 0 (Dijkstra).
+        The LP bound (default; exact on the quantised costs, `integer_octant_vertices`),
+        or h = 0 (Dijkstra).
     box : (x0, x1, y0, y1, z0, z1), optional
         Restrict the search to this half-open box (default: the whole grid).
     max_expansions : int, optional
@@ -462,7 +670,15 @@ def lattice_search(
     Returns
     -------
     SearchResult
-        The path (empty when none exists inside the box), its cost, expansions.
+        The path (empty when none exists inside the box), its cost (the float table's, summed
+        along the path), expansions.
+
+    Notes
+    -----
+    Optimal for the fixed-point costs of `integer_costs`, hence within about
+    2**-COST_BITS * max cost / min cost (relative) of the float optimum. Ties
+    are broken by (f, then smaller h = larger g, then node index), all in
+    exact integers: the same inputs give the same path on every machine.
 
     Example
     -------
@@ -473,7 +689,6 @@ def lattice_search(
     table = np.ascontiguousarray(np.asarray(cost_table, dtype=np.float64).reshape(-1, 26))
     if table.shape[0] not in (1, occ.nz):
         raise ValueError(f"cost table has {table.shape[0]} layers, expected 1 or {occ.nz}")
-    vertices = octant_vertices(table) if heuristic else np.zeros((8, 1, 3))
     box = full_box(occ) if box is None else tuple(int(v) for v in box)
     bricks = [-(-(box[2 * i + 1] - box[2 * i]) // 8) for i in range(3)]  # whole bricks per axis
     sbx, sby = (bricks[0] - 1).bit_length(), (bricks[1] - 1).bit_length()
@@ -481,18 +696,42 @@ def lattice_search(
     if volume >= 2**31:
         raise ValueError(f"a search box of {volume} (padded) voxels is too large for int32 ids")
     box_arr = np.array(box + (sbx, sby), dtype=np.int64)
-    state = _fresh_pages(volume, np.uint8)
-    g = _fresh_pages(volume, np.float64)
-    where = _fresh_pages(volume, np.int32)
-    t, expansions = _search_box(
-        occ.min_free_iz, occ.max_free_iz, box_arr, table, _MOVES64, _NEEDS,
-        np.ascontiguousarray(vertices[..., 0]), np.ascontiguousarray(vertices[..., 1]),
-        np.ascontiguousarray(vertices[..., 2]),
-        np.asarray(start_cell, dtype=np.int64), np.asarray(goal_cell, dtype=np.int64),
-        state, g, where, int(max_expansions),
-    )
+    start = np.asarray(start_cell, dtype=np.int64)
+    goal = np.asarray(goal_cell, dtype=np.int64)
+    # COST_BITS unless an axis is so long that d . y could overflow; the retry's precision
+    # keeps g <= (volume - 1) * 12 * 2**bits and |d . y| below 2**62: no overflow at all.
+    longest = max(box[1] - box[0], box[3] - box[2], box[5] - box[4])
+    attempts = ((min(COST_BITS, 56 - longest.bit_length()), _G_LIMIT),
+                (58 - volume.bit_length(), 1 << 62))
+    for bits, g_limit in attempts:
+        int_table = integer_costs(table, bits)
+        vertices, q, w, corr = _heuristic_tables(int_table, heuristic)
+        state = _fresh_pages(volume, np.uint8)
+        g = _fresh_pages(volume, np.int64)
+        where = _fresh_pages(volume, np.int32)
+        t, expansions = _search_box(
+            occ.min_free_iz, occ.max_free_iz, box_arr, int_table, _MOVES64, _NEEDS,
+            np.ascontiguousarray(vertices[..., 0]), np.ascontiguousarray(vertices[..., 1]),
+            np.ascontiguousarray(vertices[..., 2]), w, corr, q, start, goal, state, g, where,
+            int(max_expansions), int(g_limit),
+        )
+        if t != -3:
+            break
     if t < 0:
         return SearchResult(np.empty((0, 3), dtype=np.int32), float("inf"), int(expansions),
                             complete=t == -1)
-    cells = _trace_back(state, box_arr, _MOVES64, np.asarray(goal_cell, dtype=np.int64))
-    return SearchResult(cells, float(g[t]), int(expansions))
+    cells = _trace_back(state, box_arr, _MOVES64, goal)
+    return SearchResult(cells, _path_cost(cells, table, _MOVES64), int(expansions))
+
+
+@njit(cache=True)
+def _path_cost(cells, table, moves):
+    """Sum of the float edge costs along cells, start to goal (the move of each step)."""
+    total = 0.0
+    layered = table.shape[0] > 1
+    for i in range(cells.shape[0] - 1):
+        k = ((cells[i + 1, 0] - cells[i, 0] + 1) * 9 + (cells[i + 1, 1] - cells[i, 1] + 1) * 3
+             + (cells[i + 1, 2] - cells[i, 2] + 1))
+        k = k - 1 if k > 13 else k  # MOVES is product(-1, 0, 1) without (0, 0, 0), code 13
+        total += table[cells[i, 2] if layered else 0, k]
+    return total

@@ -12,12 +12,15 @@ The speed ("auto") is chosen by alternating the two minimisations:
 2. plan the least-energy path at v_i, simplify it at v_i, cost the flight E_i;
 3. v_{i+1} = `path_best_speed_mps` of those waypoints (the speed that flies
    exactly this path cheapest);
-4. stop when |v_{i+1} - v_i| <= SPEED_TOLERANCE_MPS or after MAX_SPEED_ROUNDS
-   searches; the last path is also flown at v_{i+1}.
+4. stop when |v_{i+1} - v_i| <= SPEED_TOLERANCE_MPS (the last path is then also
+   flown at v_{i+1}), when the flight E_i is no cheaper than the best so far (the
+   alternation has stopped paying: at these speeds the clearance rules pick
+   between paths, and the speeds can cycle), or after MAX_SPEED_ROUNDS searches.
 
-Of every (path, speed) costed the cheapest flight is returned, so the result
-is never worse than planning at the max-range speed alone, and the chosen
-speed is optimal for the returned path to within the tolerance of the search.
+Of every (path, speed) costed the cheapest flight is returned (then its corners
+are polished, `result.make_result`), so the result is never worse than planning
+at the max-range speed alone; when the alternation converges, the chosen speed
+is optimal for the returned path to within the tolerance of the search.
 """
 
 from __future__ import annotations
@@ -81,6 +84,8 @@ def plan_ecoflight(problem: Problem, speed: float | str = "auto") -> PlanResult:
         expansions += spent
         if len(flight.waypoints_m) < 2:
             break  # start == goal: nothing to fly
+        if len(flights) > 1 and flight.energy_j >= min(f.energy_j for f in flights[:-1]):
+            break  # no cheaper than before: the alternation has stopped paying
         next_mps = path_best_speed_mps(problem.model, flight.waypoints_m, problem.wind)
         if abs(next_mps - speed_mps) <= SPEED_TOLERANCE_MPS:
             flights.append(fly(problem, flight.cells, next_mps))

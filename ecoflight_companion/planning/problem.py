@@ -7,7 +7,7 @@ way (NoPathError: enclosed start, enclosed goal, or a ceiling too low).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
@@ -17,6 +17,7 @@ from ecoflight_companion.energy import EnergyModel, Wind, as_wind
 from ecoflight_companion.errors import NoPathError, PlanInputError
 from ecoflight_companion.lattice import MOVES, move_vectors_m
 from ecoflight_companion.planning.astar import lattice_search
+from ecoflight_companion.waypoints import ACCEPTANCE_RADIUS_M, Keepout, keepout
 
 #: Expansions spent, before a search, checking that neither end is shut in a
 #: small pocket (a big A* would otherwise exhaust the whole city to learn it).
@@ -33,7 +34,19 @@ def _fmt(point: Sequence[float]) -> str:
 
 @dataclass(frozen=True, eq=False)
 class Problem:
-    """A checked request: map, occupancy, start and goal voxels, model and wind."""
+    """A checked request: map, occupancy, start and goal voxels, model and wind.
+
+    `occ` is the lattice's rule (voxel centres, for the search); `keepout` the
+    same clearance and margin as a distance rule, which every flown segment and
+    corner cut keeps; `acceptance_radius_m` the autopilot's, for the corner cut
+    and the spacing of waypoints.
+
+    A problem made by `widened` searches a stricter lattice between the tops of
+    a vertical climb (`lead_in`: the cells from the true start up to, not
+    including, `start_cell`) and of a vertical descent (`lead_out`: the cells
+    after `goal_cell` down to the true goal); its flown segments are judged by
+    `flight_occ`, the asked occupancy.
+    """
 
     map: maps.ObstacleMap
     occ: maps.Occupancy
@@ -43,6 +56,45 @@ class Problem:
     wind: Wind
     clearance_m: float
     margin_m: float
+    keepout: Keepout | None = None
+    acceptance_radius_m: float = ACCEPTANCE_RADIUS_M
+    flight_occ: maps.Occupancy | None = None
+    lead_in: np.ndarray | None = None
+    lead_out: np.ndarray | None = None
+
+    @property
+    def asked_occ(self) -> maps.Occupancy:
+        """The occupancy of the asked clearance and margin (what flown segments keep)."""
+        return self.occ if self.flight_occ is None else self.flight_occ
+
+    def widened(self) -> "Problem | None":
+        """The same request on a lattice whose every voxel is a safe corner, or None.
+
+        Its occupancy has clearance + R and margin + R (R the acceptance radius):
+        every point within R of a free voxel centre keeps the asked clearance and
+        margin, so a corner cut (which stays within R of its corner) at any
+        lattice cell is clear. Start and goal reach it by a vertical climb and a
+        vertical descent in their own columns (free at the asked rule, which is
+        an interval per column). None if R is 0 or a column has no such layer.
+        """
+        radius = self.acceptance_radius_m
+        if radius <= 0 or self.lead_in is not None:
+            return None
+        wide = maps.occupancy(self.map, clearance_m=self.clearance_m + radius,
+                              margin_m=self.margin_m + radius)
+        ends = []
+        for cell in (self.start_cell, self.goal_cell):
+            x, y, z = cell
+            low, high = int(wide.min_free_iz[y, x]), int(wide.max_free_iz[y, x])
+            if low > high or max(low, z) > high:
+                return None
+            top = max(low, z)
+            ends.append(((x, y, top),
+                         np.array([(x, y, k) for k in range(z, top)], dtype=np.int64)
+                         .reshape(-1, 3)))
+        (start, climb), (goal, descent) = ends
+        return replace(self, occ=wide, start_cell=start, goal_cell=goal,
+                       flight_occ=self.occ, lead_in=climb, lead_out=descent[::-1])
 
     def to_metres(self, cells: np.ndarray) -> np.ndarray:
         """Voxel centres of cells [N, 3] as ENU metres, float64 [N, 3]."""
@@ -161,6 +213,7 @@ def make_problem(
     clearance_m: float = 2.0,
     margin_m: float = 1.0,
     wind: Wind | Sequence[float] | None = None,
+    acceptance_radius_m: float = ACCEPTANCE_RADIUS_M,
 ) -> Problem:
     """Check a request and snap its ends to their voxels.
 
@@ -168,14 +221,24 @@ def make_problem(
     ------
     PlanInputError
         Start or goal outside the map, inside an obstacle or its margin, or
-        above the ceiling.
+        above the ceiling; an acceptance radius that is not a number >= 0.
     MapError
         Negative clearance or margin.
     """
     occ = maps.occupancy(obstacle_map, clearance_m=clearance_m, margin_m=margin_m)
+    try:
+        radius = float(acceptance_radius_m)
+    except (TypeError, ValueError):
+        radius = float("nan")
+    if not (radius >= 0 and np.isfinite(radius)):
+        raise PlanInputError(
+            f"The acceptance radius {acceptance_radius_m!r} is not usable; expected a number of "
+            "metres >= 0."
+        )
     start = _snap(obstacle_map, occ, start_m, "start")
     goal = _snap(obstacle_map, occ, goal_m, "goal")
-    return Problem(obstacle_map, occ, start, goal, model, as_wind(wind), clearance_m, margin_m)
+    return Problem(obstacle_map, occ, start, goal, model, as_wind(wind), float(clearance_m),
+                   float(margin_m), keepout(obstacle_map, clearance_m, margin_m), radius)
 
 
 def move_indices(cells: np.ndarray) -> np.ndarray:

@@ -1,13 +1,15 @@
 """What every planner returns, and the one way a lattice path becomes a flight.
 
 `fly` turns a lattice path into the flown waypoints at a cruise speed
-(simplified at the speed it will be flown, so the shortcut never raises the
-energy that is reported) and `PlanResult` holds the outcome, for EcoFlight
-and the baselines alike.
+(`waypoints.flight_cells`: simplified at the speed it will be flown, every
+segment and every corner cut clear of the buildings by distance, no two
+waypoints closer than the acceptance radius, none collinear) and
+`PlanResult` holds the outcome, for EcoFlight and the baselines alike.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Sequence
@@ -16,7 +18,8 @@ import numpy as np
 
 from ecoflight_companion.energy import path_best_speed_mps
 from ecoflight_companion.planning.problem import Problem, path_cost
-from ecoflight_companion.waypoints import simplify
+from ecoflight_companion import maps
+from ecoflight_companion.waypoints import flight_cells, keepout, refine_waypoints
 
 
 @dataclass(frozen=True, eq=False)
@@ -27,18 +30,30 @@ class PlanResult:
     ----------
     algorithm : name in `planning.ALGORITHMS`
     cells : int32 [N, 3], the lattice path (voxel indices), start to goal
-    waypoints_m : float64 [M, 3], the flown waypoints (voxel centres, ENU metres)
+    waypoints_m : float64 [M, 3], the flown waypoints (voxel centres, ENU metres; a corner
+        moved off the lattice path to keep its cut clear is still a free voxel's centre)
     cruise_speed_mps : the ground speed the flight is planned and costed at
     energy_j : `model.path_energy_j` of `waypoints_m` at that speed (the flown mission)
     lattice_energy_j : sum of the lattice edge costs along `cells` at that speed
     energy_before_j : `path_energy_j` of the lattice path flown cell by cell (before
-        simplification); energy_j <= energy_before_j
+        simplification); energy_j <= energy_before_j except where a corner had to move
+        outwards to keep its cut clear (`waypoints.flight_cells`)
     length_m, duration_s : of the flown waypoints
     expansions : A* expansions, summed over every search the plan ran
     planning_s : wall-clock time of the whole plan
     waypoints_before, waypoints_after : len(cells), len(waypoints_m)
     is_bound : True for `direct` (ignores obstacles: a lower bound, never uploadable)
     speed_trials : (speed_mps, energy_j) of every path-and-speed the plan costed
+    clearance_m, margin_m : what every flown segment and corner cut keeps from the buildings
+        (by distance: `waypoints.Keepout`)
+    acceptance_radius_m : the autopilot acceptance radius the waypoints were made for
+        (corner cut and spacing); give the mission the same (`mission.build_mission`)
+    unresolved : rule -> places where the waypoints could not keep it: "chords" (a corner
+        whose cut could not be kept clear), "close" (two waypoints nearer than the radius),
+        "collinear"; all 0 normally, see `waypoints.Waypoints`
+    widened : True when the least-energy path had a corner no cut could keep clear and
+        the plan was made again on the widened lattice (`Problem.widened`): then `cells`
+        is that lattice's path (with a vertical climb and descent at its ends)
     """
 
     algorithm: str
@@ -56,6 +71,11 @@ class PlanResult:
     waypoints_after: int
     is_bound: bool = False
     speed_trials: tuple[tuple[float, float], ...] = field(default=())
+    clearance_m: float = 2.0
+    margin_m: float = 1.0
+    acceptance_radius_m: float = 2.0
+    unresolved: dict = field(default_factory=dict)
+    widened: bool = False
 
     def to_dict(self) -> dict:
         """Plain JSON-ready values; `cells` and `waypoints_m` as lists of triples."""
@@ -75,6 +95,11 @@ class PlanResult:
             "waypoints_after": self.waypoints_after,
             "is_bound": self.is_bound,
             "speed_trials": [list(t) for t in self.speed_trials],
+            "clearance_m": self.clearance_m,
+            "margin_m": self.margin_m,
+            "acceptance_radius_m": self.acceptance_radius_m,
+            "unresolved": dict(self.unresolved),
+            "widened": self.widened,
         }
 
 
@@ -87,21 +112,120 @@ class Flight:
     speed_mps: float
     energy_j: float
     energy_before_j: float
+    unresolved: dict = field(default_factory=dict)
+    pinned_cells: tuple = ()
+    polished: bool = False
+
+
+def with_leads(problem: Problem, cells: np.ndarray,
+               pinned: Sequence[int] = ()) -> tuple[np.ndarray, list[int]]:
+    """A searched path with the problem's vertical climb and descent around it (a widened
+    problem, `Problem.widened`), the tops of both pinned; other paths unchanged."""
+    lead_in = problem.lead_in if problem.lead_in is not None else np.empty((0, 3), np.int64)
+    lead_out = problem.lead_out if problem.lead_out is not None else np.empty((0, 3), np.int64)
+    cells = np.asarray(cells)
+    if not (len(lead_in) or len(lead_out)):
+        return cells, list(pinned)
+    # A searched path starts at start_cell and ends at goal_cell, the tops of the climb
+    # and the descent; one with its leads starts and ends at the true start and goal.
+    added = (np.array_equal(cells[0], lead_in[0]) if len(lead_in)
+             else np.array_equal(cells[-1], lead_out[-1]))
+    if added:
+        full, pins = cells, [int(p) for p in pinned]
+    else:
+        pins = [int(p) + len(lead_in) for p in pinned]
+        full = np.concatenate([lead_in.astype(cells.dtype), cells,
+                               lead_out.astype(cells.dtype)])
+    if len(lead_in):
+        pins.append(len(lead_in))
+    if len(lead_out):
+        pins.append(len(full) - 1 - len(lead_out))
+    return full, sorted(set(pins))
+
+
+def _local_energy(problem: Problem, speed_mps: float):
+    """A batched sub-path energy for the corner polish, or None.
+
+    For n candidate corners between the same points before and after, the
+    energy of each sub-path as `path_energy_j` sums it (legs, and the speed
+    changes at every vertex, from rest and to rest at its ends), in one call of
+    the model's vectorised leg and vertex terms. It only ranks candidates: the
+    move taken is confirmed with `path_energy_j` itself, so a model without
+    these terms (None here) only makes the polish slower.
+    """
+    model, wind = problem.model, problem.wind
+    legs = getattr(model, "_segments", None)
+    vertices = getattr(model, "_speed_change_energy_j", None)
+    if legs is None or vertices is None:
+        return None
+    speed = float(speed_mps)
+
+    def energies(before: np.ndarray, corners: np.ndarray, after: np.ndarray) -> np.ndarray:
+        n = len(corners)
+        points = np.concatenate([np.broadcast_to(before, (n,) + before.shape),
+                                 corners[:, None, :],
+                                 np.broadcast_to(after, (n,) + after.shape)], axis=1)
+        delta = np.diff(points, axis=1)  # [n, L-1, 3]
+        mid_z = points[:, :-1, 2] + 0.5 * delta[..., 2]
+        flat = delta.reshape(-1, 3)
+        energy, _, velocity = legs(flat, wind.at(mid_z.reshape(-1)),
+                                   np.full(len(flat), speed))
+        velocity = velocity.reshape(n, -1, 3)
+        rest = np.zeros((n, 1, 3))
+        v_in = np.concatenate([rest, velocity], axis=1).reshape(-1, 3)
+        v_out = np.concatenate([velocity, rest], axis=1).reshape(-1, 3)
+        changes = vertices(v_in, v_out).reshape(n, -1)
+        return energy.reshape(n, -1).sum(axis=1) + changes.sum(axis=1)
+
+    return energies
 
 
 def fly(problem: Problem, cells: np.ndarray, speed_mps: float, *,
-        pinned: Sequence[int] = ()) -> Flight:
-    """Simplify `cells` at `speed_mps` (never raising the energy) and cost the flight."""
+        pinned: Sequence[int] = (), polish: bool = False) -> Flight:
+    """The waypoints of `cells` at `speed_mps` (`waypoints.flight_cells`), and their energy.
+
+    Without `polish` the corners stay on the lattice path unless a corner cut
+    needs them moved; `polish_flight` (which `make_result` applies) does the rest.
+    """
     model, wind = problem.model, problem.wind
 
     def energy_j(points_m: np.ndarray) -> float:
         return model.path_energy_j(points_m, speed_mps, wind)
 
-    keep = simplify(cells, problem.occ, energy_j, problem.to_metres, pinned=pinned)
-    waypoints = problem.to_metres(cells[keep])
+    cells, pinned = with_leads(problem, cells, pinned)
+    rule = problem.keepout or keepout(problem.map, problem.clearance_m, problem.margin_m)
+    made = flight_cells(cells, problem.asked_occ, rule, energy_j, problem.to_metres,
+                        pinned=pinned, acceptance_radius_m=problem.acceptance_radius_m,
+                        local_energy_j=_local_energy(problem, speed_mps), polish=polish)
+    waypoints = problem.to_metres(made.cells)
     before = energy_j(problem.to_metres(cells)) if len(cells) > 1 else 0.0
     after = energy_j(waypoints) if len(waypoints) > 1 else 0.0
-    return Flight(cells, waypoints, float(speed_mps), after, before)
+    pins = tuple(tuple(int(v) for v in cells[p]) for p in pinned if 0 < p < len(cells) - 1)
+    return Flight(cells, waypoints, float(speed_mps), after, before, made.unresolved, pins,
+                  polish)
+
+
+def polish_flight(problem: Problem, flight: Flight) -> Flight:
+    """`flight` with its corners polished (`waypoints.refine_waypoints`): never dearer."""
+    if flight.polished or len(flight.waypoints_m) <= 2:
+        return flight
+    model, wind, speed = problem.model, problem.wind, flight.speed_mps
+
+    def energy_j(points_m: np.ndarray) -> float:
+        return model.path_energy_j(points_m, speed, wind)
+
+    rule = problem.keepout or keepout(problem.map, problem.clearance_m, problem.margin_m)
+    cells = np.column_stack(maps.enu_to_cell(problem.map, *flight.waypoints_m.T))
+    made = refine_waypoints(cells, problem.asked_occ, rule, energy_j, problem.to_metres,
+                            pinned_cells=flight.pinned_cells,
+                            acceptance_radius_m=problem.acceptance_radius_m,
+                            local_energy_j=_local_energy(problem, speed), polish=True)
+    waypoints = problem.to_metres(made.cells)
+    energy = energy_j(waypoints)
+    if energy > flight.energy_j:  # cannot happen (every move lowers it); keep the old then
+        return dataclasses.replace(flight, polished=True)
+    return dataclasses.replace(flight, waypoints_m=waypoints, energy_j=energy,
+                               unresolved=made.unresolved, polished=True)
 
 
 def fly_best_speed(problem: Problem, cells: np.ndarray, *, pinned: Sequence[int] = ()) -> Flight:
@@ -130,7 +254,16 @@ def make_result(
     is_bound: bool = False,
     speed_trials: Sequence[tuple[float, float]] = (),
 ) -> PlanResult:
-    """Assemble the PlanResult of a flight (`started_s` from time.perf_counter())."""
+    """Assemble the PlanResult of a flight (`started_s` from time.perf_counter()).
+
+    The flight is polished first (`polish_flight`; not a bound), and its polished
+    energy is the last of the speed trials.
+    """
+    if not is_bound and not flight.polished:
+        polished = polish_flight(problem, flight)
+        if speed_trials and polished.energy_j != flight.energy_j:
+            speed_trials = list(speed_trials) + [(polished.speed_mps, polished.energy_j)]
+        flight = polished
     model, wind, speed = problem.model, problem.wind, flight.speed_mps
     waypoints = flight.waypoints_m
     moving = len(waypoints) > 1
@@ -151,4 +284,9 @@ def make_result(
         is_bound=is_bound,
         speed_trials=tuple((float(s), float(e)) for s, e in speed_trials)
         or ((speed, flight.energy_j),),
+        clearance_m=problem.clearance_m,
+        margin_m=problem.margin_m,
+        acceptance_radius_m=problem.acceptance_radius_m,
+        unresolved=dict(flight.unresolved),
+        widened=problem.lead_in is not None,
     )

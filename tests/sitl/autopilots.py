@@ -30,7 +30,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 SPEEDUP = 5  # reliable on 2 cores (../shared/ardupilot/README.md)
 CITY = ROOT / "missions" / "city.npz"
-HOME_LOCAL_M = (4.0, 4.0)  # open ground in the bundled city's south-west corner
+HOME_LOCAL_M = (4.5, 4.5)  # a cell centre on open ground in the bundled city's south-west corner
 
 
 def home_of(city_path: Path = CITY) -> tuple[float, float, float]:

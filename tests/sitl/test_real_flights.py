@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from test_daemon import Daemon  # noqa: E402  (the real ecoflight-daemon program)
 
 GOAL_M = (300.0, 300.0, 30.0)  # across the city's first blocks, about 410 m of flight
-PROFILES = {"ardupilot": "arducopter-sitl", "px4": "iris"}
+PROFILES = {"ardupilot": "arducopter-sitl", "px4": "px4-sih"}
 
 
 def _upload(sitl, tmp_path: Path, *extra: str, timeout_s: float = 60.0):
@@ -66,10 +66,13 @@ def test_start_mission_right_after_boot_flies_to_touchdown_and_exits_0(sitl, tmp
     assert math.hypot(x - GOAL_M[0], y - GOAL_M[1]) < 3.0, (x, y)
     # On the ground: PX4 SIH's height estimate drifts by a metre or so in a flight.
     assert abs(last["alt_rel"]) < 2.5
-    if flavour == "ardupilot":
-        # The planned cruise speed is the flown one (the lean limit is planned with).
-        assert summary["vehicle_limits"]["speed_limited_by"].startswith("ANGLE_MAX")
-        assert abs(flight["cruise_speed_mps"] - summary["cruise_speed_mps"]) <= 0.5, flight
+    # The planned cruise speed is the flown one: the lean limit is planned with.
+    assert summary["vehicle_limits"]["speed_limited_by"].startswith(
+        "ANGLE_MAX" if flavour == "ardupilot" else "MPC_TILTMAX_AIR")
+    assert abs(flight["cruise_speed_mps"] - summary["cruise_speed_mps"]) <= 0.5, flight
+    # The mission's predicted duration (flight_model) is the flown one, on the vehicle's clock.
+    assert abs(summary["duration_s"] - flight["duration_s"]) <= 0.10 * flight["duration_s"], (
+        summary["duration_s"], flight["duration_s"])
 
 
 def test_a_refused_arm_is_one_sentence_with_the_autopilots_reason(sitl, tmp_path):

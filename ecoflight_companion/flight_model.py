@@ -1,0 +1,270 @@
+"""What the autopilot does with a mission: its speed over time, and the energy of that.
+
+The planner costs lattice edges at a constant cruise speed. A real
+multicopter flying the mission does something else, and its duration and
+energy follow from that (measured on ArduCopter SITL and PX4 SIH,
+docs/results/sitl_flights.md):
+
+- take-off straight up at its climb rate;
+- each leg at the cruise speed asked, or slower where the leg's climb or
+  descent would exceed the vertical limits (the speed along the leg is
+  scaled so that both hold);
+- speeding up and slowing down at its acceleration limit, jerk-limited
+  (S-curves: reaching the acceleration takes a / jerk seconds);
+- slowing for corners: through a turn of angle theta with acceptance radius
+  r the vehicle follows an arc tangent to both legs at r from the corner
+  (radius r / tan(theta / 2)) at no more than its acceleration sideways,
+  so v_corner = sqrt(a r / tan(theta / 2)); a straight-on waypoint costs no
+  speed, a reversal stops it;
+- before all of it, the motors' spool-up after arming (LIFTOFF_S);
+- stopping at the last waypoint, then the landing: down at the high landing
+  speed to the low-landing height, then at the landing speed (ArduCopter
+  LAND_SPEED_HIGH / LAND_ALT_LOW / LAND_SPEED; PX4 MPC_Z_V_AUTO_DN, slowing
+  linearly in height from MPC_LAND_ALT1 to MPC_LAND_SPEED at MPC_LAND_ALT2),
+  then the touchdown detection and disarm (TOUCHDOWN_S).
+
+Energy is the profile's electrical power (the rotorcraft model's
+`power_w(air speed, climb rate)`) times time, phase by phase; the air speed
+is the ground velocity less the wind at the leg's height. On the ground
+(spool-up, touchdown to disarm) the rotors idle and no energy is counted, as
+ArduPilot SITL's battery counts none there.
+
+Where it stops being true: the jerk-limited S-curves of ArduPilot's
+SCurve/PX4's trajectory generator are approximated by trapezoids with a jerk
+delay, not solved; corners are taken at constant speed on the arc (a real
+controller blends the legs over a longer stretch); wind only changes the air
+speed the power sees, not the ground speeds the controller holds (in a
+strong head wind near the lean limit a real vehicle flies slower than asked);
+a leg too short to reach the corner speeds is flown as a triangle with the
+ends unchanged; the landing detector's delay is a constant. Loiter and RTL
+ends stop at the last waypoint (RTL's own route home is the autopilot's,
+added by the caller as a path).
+
+This module is pure: points, limits and a model in, figures out.
+
+Example
+-------
+>>> from ecoflight_companion.energy import energy_model, load_profile
+>>> from ecoflight_companion.vehicle_limits import ardupilot_limits
+>>> sitl = load_profile("arducopter-sitl")
+>>> limits = ardupilot_limits({"ANGLE_MAX": 3000, "WPNAV_SPEED_UP": 250, "WPNAV_SPEED_DN": 150,
+...                            "WPNAV_ACCEL": 250, "WPNAV_RADIUS": 200, "LAND_SPEED": 50,
+...                            "LAND_ALT_LOW": 1000}, sitl)
+>>> flight = mission_flight([(0, 0, 20), (200, 0, 20)], 10.0, limits,
+...                         energy_model("rotorcraft", sitl), takeoff_from_z_m=0.0,
+...                         land_to_z_m=0.0)
+>>> round(flight.duration_s)   # spool-up, take-off 11 s, 200 m in 27 s, down 9 + 23 s
+73
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ecoflight_companion.energy import RotorcraftModel, Wind, as_wind
+from ecoflight_companion.vehicle_limits import VehicleLimits
+
+#: Used where the vehicle did not report them (m/s^2, m/s^3, m, s).
+DEFAULT_ACCEL_MPS2 = 2.5  # ArduCopter WPNAV_ACCEL
+DEFAULT_JERK_MPS3 = 1.0  # ArduCopter WPNAV_JERK
+DEFAULT_ACCEPTANCE_M = 2.0  # WPNAV_RADIUS, NAV_ACC_RAD
+DEFAULT_LAND_SPEED_MPS = 0.5  # ArduCopter LAND_SPEED
+DEFAULT_LAND_ALT_LOW_M = 10.0  # ArduCopter LAND_ALT_LOW
+#: From touchdown to disarmed: the landing detector's wait, then the disarm (seen
+#: on ArduCopter SITL 3.5-4 s, on PX4 SIH 2-3 s: COM_DISARM_LAND 2 s).
+TOUCHDOWN_S = 3.0
+#: From the arm command to lift-off: motor spool-up and the take-off ramp (seen on
+#: ArduCopter SITL 3.5 s, on PX4 SIH 4 s).
+LIFTOFF_S = 3.5
+
+
+@dataclass(frozen=True)
+class Phase:
+    """One stretch of the flight at constant acceleration: its name, time and energy."""
+
+    name: str
+    duration_s: float
+    energy_j: float
+
+
+@dataclass(frozen=True)
+class FlightEstimate:
+    """The flight as the autopilot will fly it: total duration and energy, and the phases."""
+
+    duration_s: float
+    energy_j: float
+    phases: tuple[Phase, ...]
+
+
+def corner_speed_mps(turn_rad: float, accel_mps2: float, acceptance_m: float) -> float:
+    """The speed through a corner of `turn_rad` (0 = straight on, pi = reversal), m/s.
+
+    The arc tangent to both legs at `acceptance_m` from the corner has radius
+    acceptance_m / tan(turn / 2); flown at no more than `accel_mps2` sideways.
+    """
+    if turn_rad <= 1e-6:
+        return math.inf
+    if turn_rad >= math.pi - 1e-6:
+        return 0.0
+    radius_m = acceptance_m / math.tan(0.5 * turn_rad)
+    return math.sqrt(accel_mps2 * radius_m)
+
+
+def _speed_change(v0: float, v1: float, accel: float, jerk: float) -> tuple[float, float]:
+    """(time s, distance m) to change speed from v0 to v1, jerk-limited trapezoid."""
+    dv = abs(v1 - v0)
+    if dv == 0.0:
+        return 0.0, 0.0
+    # Below a^2/j the acceleration never reaches its limit: t = 2 sqrt(dv/j).
+    t = dv / accel + accel / jerk if dv > accel * accel / jerk else 2.0 * math.sqrt(dv / jerk)
+    return t, 0.5 * (v0 + v1) * t
+
+
+def _leg(length_m: float, v_in: float, v_max: float, v_out: float, accel: float,
+         jerk: float) -> list[tuple[float, float]]:
+    """(duration s, mean speed m/s) of the leg's parts: speed up, cruise, slow down."""
+    t_up, d_up = _speed_change(v_in, v_max, accel, jerk)
+    t_down, d_down = _speed_change(v_max, v_out, accel, jerk)
+    if d_up + d_down <= length_m:
+        cruise = length_m - d_up - d_down
+        return [(t_up, 0.5 * (v_in + v_max)), (cruise / v_max if v_max > 0 else 0.0, v_max),
+                (t_down, 0.5 * (v_max + v_out))]
+    # Too short to reach v_max: find the peak speed by bisection (distance grows with it).
+    low, high = max(v_in, v_out), v_max
+    for _ in range(40):
+        peak = 0.5 * (low + high)
+        total = _speed_change(v_in, peak, accel, jerk)[1] + _speed_change(peak, v_out, accel,
+                                                                           jerk)[1]
+        low, high = (peak, high) if total < length_m else (low, peak)
+    peak = low
+    t_up, d_up = _speed_change(v_in, peak, accel, jerk)
+    t_down, d_down = _speed_change(peak, v_out, accel, jerk)
+    rest = max(length_m - d_up - d_down, 0.0)
+    return [(t_up, 0.5 * (v_in + peak)), (rest / peak if peak > 0 else 0.0, peak),
+            (t_down, 0.5 * (peak + v_out))]
+
+
+def mission_flight(
+    waypoints_m: Sequence[Sequence[float]] | np.ndarray,
+    cruise_speed_mps: float,
+    limits: VehicleLimits,
+    model: RotorcraftModel,
+    wind: Wind | Sequence[float] | None = None,
+    *,
+    takeoff_from_z_m: float | None = None,
+    land_to_z_m: float | None = None,
+) -> FlightEstimate:
+    """The duration and energy of flying `waypoints_m` the way the autopilot does.
+
+    Parameters
+    ----------
+    waypoints_m : array_like [N, 3]
+        The mission's waypoints in local ENU metres, first to last (N >= 1).
+    cruise_speed_mps : float
+        The speed asked for (DO_CHANGE_SPEED), over the ground.
+    limits : VehicleLimits
+        Speed, climb, descent, acceleration, acceptance radius and landing
+        figures of the vehicle (`vehicle_limits`); missing ones take this
+        module's defaults.
+    model : RotorcraftModel
+        Electrical power for (air speed, climb rate).
+    wind : Wind or (east, north) m/s, optional
+    takeoff_from_z_m : float, optional
+        The ground's z under the first waypoint when the mission starts with
+        a take-off there (straight up).
+    land_to_z_m : float, optional
+        The ground's z under the last waypoint when the mission lands there.
+
+    Returns
+    -------
+    FlightEstimate
+
+    Raises
+    ------
+    ValueError
+        A cruise speed that is not positive and finite.
+    """
+    if not (math.isfinite(cruise_speed_mps) and cruise_speed_mps > 0.0):
+        raise ValueError(f"cruise speed {cruise_speed_mps!r} m/s must be positive and finite")
+    wind = as_wind(wind)
+    accel = limits.accel_mps2 or DEFAULT_ACCEL_MPS2
+    jerk = DEFAULT_JERK_MPS3 if limits.jerk_mps3 is None else limits.jerk_mps3
+    radius = limits.acceptance_radius_m or DEFAULT_ACCEPTANCE_M
+    cruise = min(cruise_speed_mps, limits.max_speed_mps)
+    points = np.asarray(waypoints_m, dtype=np.float64).reshape(-1, 3)
+    phases: list[Phase] = []
+
+    def add(name: str, duration_s: float, ground_velocity: np.ndarray | None, z_m: float) -> None:
+        """A phase in the air at `ground_velocity`, or (None) on the ground, rotors idle."""
+        if duration_s <= 0.0:
+            return
+        power = 0.0
+        if ground_velocity is not None:
+            air = ground_velocity[:2] - wind.at(np.array([z_m]))[0]
+            power = model.power_w(float(np.hypot(*air)), float(ground_velocity[2]))
+        phases.append(Phase(name, float(duration_s), float(power * duration_s)))
+
+    def vertical(name: str, height_m: float, speed: float, z_mid: float) -> None:
+        up = 1.0 if height_m > 0 else -1.0
+        for duration, mean in _leg(abs(height_m), 0.0, speed, 0.0, accel, jerk):
+            add(name, duration, np.array([0.0, 0.0, up * mean]), z_mid)
+
+    if takeoff_from_z_m is not None and points[0, 2] > takeoff_from_z_m:
+        add("spool-up", LIFTOFF_S, None, takeoff_from_z_m)
+        vertical("take-off", points[0, 2] - takeoff_from_z_m, limits.max_climb_mps,
+                 0.5 * (points[0, 2] + takeoff_from_z_m))
+
+    deltas = np.diff(points, axis=0)
+    keep = np.linalg.norm(deltas, axis=1) > 1e-9
+    deltas = deltas[keep]
+    starts = points[:-1][keep]
+    lengths = np.linalg.norm(deltas, axis=1)
+    # The fastest speed along each leg that keeps the horizontal and vertical limits.
+    v_max = []
+    for delta, length in zip(deltas, lengths):
+        horizontal = math.hypot(delta[0], delta[1])
+        caps = [cruise * length / horizontal if horizontal > 1e-9 else math.inf]
+        if delta[2] > 0:
+            caps.append(limits.max_climb_mps * length / delta[2])
+        elif delta[2] < 0:
+            caps.append(limits.max_descent_mps * length / -delta[2])
+        v_max.append(min(caps))
+    # Corner speeds between legs; at rest before the first and after the last.
+    corners = [0.0]
+    for a, b, va, vb in zip(deltas[:-1], deltas[1:], v_max[:-1], v_max[1:]):
+        cos_turn = float(np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b)))
+        turn = math.acos(min(max(cos_turn, -1.0), 1.0))
+        corners.append(min(va, vb, corner_speed_mps(turn, accel, radius)))
+    corners.append(0.0)
+    for i, (delta, length, start) in enumerate(zip(deltas, lengths, starts)):
+        direction = delta / length
+        for duration, mean in _leg(length, corners[i], v_max[i], corners[i + 1], accel, jerk):
+            add("leg", duration, direction * mean, start[2] + 0.5 * delta[2])
+
+    if land_to_z_m is not None and points[-1, 2] > land_to_z_m:
+        height = points[-1, 2] - land_to_z_m
+        low = min(limits.land_alt_low_m or DEFAULT_LAND_ALT_LOW_M, height)
+        blend = min(max((limits.land_alt_slow_m or low) - low, 0.0), height - low)
+        high_speed = limits.land_speed_high_mps or limits.max_descent_mps
+        slow = limits.land_speed_mps or DEFAULT_LAND_SPEED_MPS
+        if height > low + blend:
+            vertical("descent", -(height - low - blend), high_speed,
+                     land_to_z_m + low + blend + 0.5 * (height - low - blend))
+        if blend > 0.0:  # speed falling linearly with height: the time is a logarithm
+            rate = (high_speed - slow) / blend
+            add("landing", math.log(high_speed / slow) / rate if rate > 0 else blend / slow,
+                np.array([0.0, 0.0, -0.5 * (high_speed + slow)]), land_to_z_m + low + 0.5 * blend)
+        add("landing", low / slow, np.array([0.0, 0.0, -slow]), land_to_z_m + 0.5 * low)
+        add("touchdown", TOUCHDOWN_S, None, land_to_z_m)
+
+    return FlightEstimate(duration_s=float(sum(p.duration_s for p in phases)),
+                          energy_j=float(sum(p.energy_j for p in phases)), phases=tuple(phases))
+
+
+__all__ = ["mission_flight", "corner_speed_mps", "FlightEstimate", "Phase",
+           "DEFAULT_ACCEL_MPS2", "DEFAULT_JERK_MPS3", "DEFAULT_ACCEPTANCE_M", "TOUCHDOWN_S",
+           "LIFTOFF_S"]
