@@ -29,12 +29,16 @@ PROFILES = {"ardupilot": "arducopter-sitl", "px4": "px4-sih"}
 
 
 def _upload(sitl, tmp_path: Path, *extra: str, timeout_s: float = 60.0):
-    """Run the real ecoflight-upload against `sitl`; (exit code, stdout, stderr, wall s)."""
+    """Run the real ecoflight-upload against `sitl` (a SITL, or the mock: anything with
+    .url or .mavsdk_url and, for the profile, a flavour); (exit code, stdout, stderr, wall s)."""
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    url = getattr(sitl, "url", None) or sitl.mavsdk_url
+    flavour = sitl.flavour if isinstance(sitl.flavour, str) else sitl.flavour.name
     started = time.monotonic()
     done = subprocess.run(
         [sys.executable, "-m", "ecoflight_companion.cli.upload", "--map", str(CITY),
-         "--goal", ",".join(map(str, GOAL_M)), "--connect", sitl.url,
-         "--profile", PROFILES[sitl.flavour], "--out", str(tmp_path / "flight.plan"),
+         "--goal", ",".join(map(str, GOAL_M)), "--connect", url,
+         "--profile", PROFILES[flavour], "--out", str(tmp_path / "flight.plan"),
          "--timeout", str(timeout_s), *extra],
         capture_output=True, text=True, timeout=400)
     return done.returncode, done.stdout, done.stderr, time.monotonic() - started
@@ -152,3 +156,21 @@ def test_low_battery_in_flight_ends_in_rtl_home(sitl, tmp_path):
         assert math.dist(_local_xy(home), HOME_LOCAL_M) < 3.0, _local_xy(home)
     finally:
         daemon.stop()
+
+
+def test_the_mock_flies_a_mission_as_long_as_arducopter_sitl_does(sitl, tmp_path):
+    """The same goal from the same home on sitl_mock (ArduPilot flavour, its own
+    kinematics and parameters) and on ArduCopter SITL: flight durations within 10 %."""
+    from autopilots import home_of
+    from sitl_mock import MockAutopilot, free_udp_port
+
+    vehicle = sitl("ardupilot")
+    code, out, err, _ = _upload(vehicle, tmp_path / "sitl", "--start-mission", "--json")
+    assert code == 0, err
+    on_sitl = json.loads(out)["flight"]["duration_s"]
+    with MockAutopilot(("127.0.0.1", free_udp_port()), flavour="ardupilot", speedup=10.0,
+                       home=home_of()) as mock:
+        code, out, err, _ = _upload(mock, tmp_path / "mock", "--start-mission", "--json")
+    assert code == 0, err
+    on_mock = json.loads(out)["flight"]["duration_s"]
+    assert abs(on_mock - on_sitl) <= 0.10 * on_sitl, (on_mock, on_sitl)
