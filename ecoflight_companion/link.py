@@ -132,8 +132,8 @@ class VehicleState:
 
     @property
     def on_ground(self) -> bool:
-        """Landed by the vehicle's word, or (unknown) less than 1 m above home."""
-        return self.relative_alt_m < 1.0 if self.landed is None else self.landed
+        """Landed by the vehicle's word, or (it does not say) less than 1 m above home."""
+        return _on_ground(self.landed, self.relative_alt_m)
 
 
 @dataclass(frozen=True)
@@ -150,7 +150,7 @@ class FlightState:
     @property
     def on_ground(self) -> bool:
         """Landed by the vehicle's word, or (it does not say) less than 1 m above home."""
-        return self.relative_alt_m < 1.0 if self.landed is None else self.landed
+        return _on_ground(self.landed, self.relative_alt_m)
 
 
 @dataclass(frozen=True)
@@ -181,6 +181,11 @@ class FlightReport:
     battery_end: Battery
     track: tuple[TrackPoint, ...] = ()
     wall_s: float | None = None
+
+
+def _on_ground(landed: bool | None, relative_alt_m: float) -> bool:
+    """The vehicle's landed state where it reports one, else its height above home < 1 m."""
+    return relative_alt_m < 1.0 if landed is None else landed
 
 
 def _distance_m(item: MissionItem, state: FlightState) -> float:
