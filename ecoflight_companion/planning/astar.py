@@ -203,6 +203,24 @@ if np.any(_DUAL_DENOMINATOR % np.abs(_DETS[_DETS != 0])):
     raise AssertionError("a move determinant does not divide 12")
 
 
+def _octant_rows(vertices: np.ndarray, tight: np.ndarray) -> np.ndarray:
+    """[8, Vmax, 3] of `vertices`' dtype: per octant the vertices that can be the
+    maximum there (see `octant_vertices`), zero-padded."""
+    moves = MOVES.astype(np.int64)
+    rows = []
+    for o in range(8):
+        signs = np.array([-1 if o & 4 else 1, -1 if o & 2 else 1, -1 if o & 1 else 1])
+        against = (moves * signs) < 0  # [26, 3]
+        dropped = np.array([
+            t.any() and bool(np.any(np.all(against[t], axis=0))) for t in tight
+        ])
+        rows.append(vertices[~dropped])
+    out = np.zeros((8, max(len(r) for r in rows), 3), dtype=vertices.dtype)
+    for o, r in enumerate(rows):
+        out[o, :len(r)] = r
+    return out
+
+
 def octant_vertices(cost_table: np.ndarray) -> np.ndarray:
     """The heuristic's vertices split by the sign octant of d: float64 [8, Vmax, 3].
 
@@ -215,20 +233,7 @@ def octant_vertices(cost_table: np.ndarray) -> np.ndarray:
     every d of the octant, at a third of the work.
     """
     vertices, tight = _dual_vertices(cost_table)
-    vertices = vertices * (1.0 - HEURISTIC_SLACK)
-    moves = MOVES.astype(np.int64)
-    rows = []
-    for o in range(8):
-        signs = np.array([-1 if o & 4 else 1, -1 if o & 2 else 1, -1 if o & 1 else 1])
-        against = (moves * signs) < 0  # [26, 3]
-        dropped = np.array([
-            t.any() and bool(np.any(np.all(against[t], axis=0))) for t in tight
-        ])
-        rows.append(vertices[~dropped])
-    out = np.zeros((8, max(len(r) for r in rows), 3))
-    for o, r in enumerate(rows):
-        out[o, :len(r)] = r
-    return out
+    return _octant_rows(vertices * (1.0 - HEURISTIC_SLACK), tight)
 
 
 def integer_costs(cost_table: np.ndarray, bits: int = COST_BITS) -> np.ndarray:
@@ -274,19 +279,7 @@ def integer_octant_vertices(int_table: np.ndarray) -> np.ndarray:
     admissible and consistent with no slack, and the same on every machine.
     """
     _, vertices, tight = _integer_vertices(int_table)
-    moves = MOVES.astype(np.int64)
-    rows = []
-    for o in range(8):
-        signs = np.array([-1 if o & 4 else 1, -1 if o & 2 else 1, -1 if o & 1 else 1])
-        against = (moves * signs) < 0  # [26, 3]
-        dropped = np.array([
-            t.any() and bool(np.any(np.all(against[t], axis=0))) for t in tight
-        ])
-        rows.append(vertices[~dropped])
-    out = np.zeros((8, max(len(r) for r in rows), 3), dtype=np.int64)
-    for o, r in enumerate(rows):
-        out[o, :len(r)] = r
-    return out
+    return _octant_rows(vertices, tight)
 
 
 def group_corrections(int_table: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
