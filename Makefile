@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-slow test-sitl clean
+.PHONY: demo test test-slow test-sitl lint clean
 
 $(BIN)/activate: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -23,6 +23,10 @@ test-slow: $(BIN)/activate
 # The real-autopilot flights alone; a missing SITL binary fails here instead of skipping.
 test-sitl: $(BIN)/activate
 	ECOFLIGHT_REQUIRE_SITL=1 $(BIN)/python -m pytest -m sitl tests/sitl
+
+# pyflakes rules (pyproject's [tool.ruff]): unused, redefined and undefined names.
+lint: $(BIN)/activate
+	$(BIN)/ruff check ecoflight_companion sitl_mock tests benchmarks scripts
 
 clean:
 	rm -rf $(VENV) build *.egg-info

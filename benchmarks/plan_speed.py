@@ -53,7 +53,12 @@ from numba import njit
 
 CASES = [(400, 400, 60, 0.30), (400, 400, 60, 0.50), (400, 400, 60, 0.75),
          (1000, 1000, 120, 0.30), (1000, 1000, 120, 0.50), (1000, 1000, 120, 0.75),
-         "city", "malmo"]
+         "city", "city2k", "malmo"]
+REAL_MAPS = ("city", "city2k", "malmo")
+#: How far along its planned flight the vehicle has flown when the replan is asked, m.
+REPLAN_AFTER_M = 50.0
+#: The kept-search budget of the replan measurement (`planning.keep_searches`), MB.
+KEEP_MB = 1500.0
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 #: The reference's f quantum, relative to h(start): far above the float noise of f and the
@@ -188,6 +193,13 @@ def real_map(name: str):
     if name == "city":
         city = maps.load(os.path.join(REPO, "missions", "city.npz"))
         label = "missions/city.npz"
+    elif name == "city2k":
+        spec = importlib.util.spec_from_file_location(
+            "make_city", os.path.join(REPO, "scripts", "make_city.py"))
+        make_city = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(make_city)
+        city = make_city.make_city(2026, size_m=2000, tower_max_m=150.0)
+        label = "make_city 2 km, towers 150 m"
     else:
         try:
             from ecoflight_companion import geoimport
@@ -286,6 +298,85 @@ def run_case(case, repeats: int, variant: str, baseline: str | None) -> dict | N
     }
 
 
+def point_along(waypoints_m: np.ndarray, distance_m: float) -> np.ndarray:
+    """The point `distance_m` along the polyline (its end if shorter)."""
+    legs = np.linalg.norm(np.diff(waypoints_m, axis=0), axis=1)
+    done = np.concatenate([[0.0], np.cumsum(legs)])
+    if distance_m >= done[-1]:
+        return waypoints_m[-1].copy()
+    i = int(np.searchsorted(done, distance_m, side="right")) - 1
+    return waypoints_m[i] + (waypoints_m[i + 1] - waypoints_m[i]) * (distance_m - done[i]) / legs[i]
+
+
+def run_replan(case: str, repeats: int) -> dict | None:
+    """The daemon's replan after REPLAN_AFTER_M of flight, fresh against kept searches.
+
+    For each route: plan S -> G (the flight flown), A = the point REPLAN_AFTER_M along
+    it. Each repeat times plan(A -> G) with nothing kept (fresh), then, in a process
+    keeping searches (`planning.keep_searches`, as the daemon's worker does), plan(S ->
+    G) and the timed replan plan(A -> G). Search level: the first search of an automatic
+    plan from A (its table at the rounded max-range speed), by a fresh `lattice_search`
+    and as a kept search answers it (`replan.race`: the goal tree kept from S, or a
+    forward search that beats it), with both costs. (The plans' flown energies may
+    differ a little: their least-cost lattice paths are equal in cost, not always the
+    same path, and the flights made of them differ.)
+    """
+    from ecoflight_companion import energy, maps, planning
+    from ecoflight_companion.planning import plan
+    from ecoflight_companion.planning.astar import lattice_search
+    from ecoflight_companion.planning.problem import make_problem
+    from ecoflight_companion.planning.replan import GoalTree, race, search_speed_mps
+
+    loaded = real_map(case)
+    if loaded is None:
+        return None
+    city, occ, label, pairs = loaded
+    model = energy.energy_model()
+    rows = []
+    for start, goal in pairs:
+        s_m, g_m = maps.cell_to_enu(city, *start), maps.cell_to_enu(city, *goal)
+        planning.keep_searches(0)
+        flown = plan(city, s_m, g_m, model)
+        a_m = point_along(flown.waypoints_m, REPLAN_AFTER_M)
+        fresh_s, kept_s, same_cost = [], [], []
+        for _ in range(repeats):
+            planning.keep_searches(0)
+            t0 = time.perf_counter()
+            fresh = plan(city, a_m, g_m, model)
+            fresh_s.append(time.perf_counter() - t0)
+            planning.keep_searches(KEEP_MB)
+            plan(city, s_m, g_m, model)
+            t0 = time.perf_counter()
+            kept = plan(city, a_m, g_m, model)
+            kept_s.append(time.perf_counter() - t0)
+            same_cost.append((kept.energy_j - fresh.energy_j) / fresh.energy_j)
+        held = planning.kept_searches()
+        planning.keep_searches(0)
+        problem = make_problem(city, a_m, g_m, model)
+        (sx, sy, _), (gx, gy, _) = problem.start_cell, problem.goal_cell
+        heading = float(np.degrees(np.arctan2(gx - sx, gy - sy)))
+        table = problem.energy_table(search_speed_mps(
+            energy.best_cruise_speed_mps(model, problem.wind, heading), model))
+        t0 = time.perf_counter()
+        direct = lattice_search(problem.occ, problem.start_cell, problem.goal_cell, table)
+        direct_s = time.perf_counter() - t0
+        tree = GoalTree(problem.occ, problem.goal_cell, table)
+        race(tree, make_problem(city, s_m, g_m, model).start_cell)  # as the first plan does
+        t0 = time.perf_counter()
+        again = race(tree, problem.start_cell)
+        again_s = time.perf_counter() - t0
+        rows.append({
+            "fresh_plan_s": statistics.median(fresh_s), "replan_s": statistics.median(kept_s),
+            "plan_energy_gap": max(same_cost, key=abs), "search_s": direct_s,
+            "kept_search_s": again_s,
+            "search_expansions": direct.expansions, "kept_expansions": again.expansions,
+            "search_cost_gap": abs(again.cost - direct.cost) / direct.cost,
+            "kept_mb": held["tree_bytes"] / 1e6, "kept_trees": held["trees"],
+        })
+    return {"city": label, "variant": "replan", "routes": rows, "repeats": repeats,
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
 def compile_seconds() -> dict:
     """First call in a fresh process with an empty numba cache, minus a warm call."""
     code = (
@@ -321,13 +412,18 @@ def main() -> None:
     parser.add_argument("--no-reference", action="store_true",
                         help="skip the reference A* (ties towards larger g)")
     parser.add_argument("--no-compile", action="store_true", help="skip the compile timing")
+    parser.add_argument("--no-replan", action="store_true",
+                        help="skip the replan measurement on the real maps")
+    parser.add_argument("--only", metavar="CASE", action="append",
+                        help="only this case of the main table (e.g. city2k; repeatable)")
     parser.add_argument("--json", metavar="FILE", help="also write every record to FILE")
     parser.add_argument("--case", help=argparse.SUPPRESS)  # internal: run one case, print JSON
     parser.add_argument("--variant", default="new", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.case:
-        print(json.dumps(run_case(json.loads(args.case), args.repeats, args.variant,
-                                  args.baseline)))
+        case = json.loads(args.case)
+        print(json.dumps(run_replan(case, args.repeats) if args.variant == "replan"
+                         else run_case(case, args.repeats, args.variant, args.baseline)))
         return
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     if not args.no_compile:
@@ -338,7 +434,11 @@ def main() -> None:
           f"{'(CPU)':>7}{'plan auto s':>12}{'peak RSS MB':>12}{'cost vs ref':>12}"
           f"{'exp/ref max':>12}{'repeat':>7}")
     records = []
-    for case in CASES[:3] if args.quick else CASES:
+    cases = CASES[:3] if args.quick else CASES
+    if args.only:
+        cases = [c for c in cases if (c if isinstance(c, str) else "x".join(map(str, c[:3]))
+                                      + f"@{c[3]:g}") in args.only]
+    for case in cases:
         small = isinstance(case, str) or case[0] < 1000
         repeats = args.repeats if small else max(1, args.repeats // 2)
         if isinstance(case, str):
@@ -368,6 +468,29 @@ def main() -> None:
                   f"{r['median_expansions']:>12.0f}{r['median_mexp_per_s']:>9.2f}"
                   f"{r['median_mexp_per_cpu_s']:>7.2f}{r['median_plan_auto_s']:>12.2f}"
                   f"{r['peak_rss_mb']:>12.0f}{vs_ref}{exp_ref}{repeat:>7}", flush=True)
+    if not (args.quick or args.no_replan):
+        print(f"\nreplan after {REPLAN_AFTER_M:g} m along the flight (plans: medians of "
+              f"{args.repeats // 2 or 1}; searches: the first search of the plan from there)")
+        print(f"{'city':<36}{'route':>6}{'fresh plan s':>13}{'replan s':>9}{'ratio':>7}"
+              f"{'E gap':>9}{'search s':>9}{'kept s':>8}{'expansions':>11}{'kept':>7}"
+              f"{'cost gap':>9}{'kept MB':>8}{'RSS MB':>7}")
+        for case in REAL_MAPS:
+            command = [sys.executable, __file__, "--case", json.dumps(case), "--repeats",
+                       str(max(1, args.repeats // 2)), "--variant", "replan"]
+            r = json.loads(subprocess.run(command, capture_output=True, text=True,
+                                          check=True).stdout)
+            if r is None:
+                print(f"{case}: skipped (cannot load the map)")
+                continue
+            records.append(r)
+            for k, row in enumerate(r["routes"]):
+                print(f"{r['city']:<36.36}{k + 1:>6}{row['fresh_plan_s']:>13.3f}"
+                      f"{row['replan_s']:>9.3f}{row['replan_s'] / row['fresh_plan_s']:>7.2f}"
+                      f"{row['plan_energy_gap']:>9.1e}"
+                      f"{row['search_s']:>9.3f}{row['kept_search_s']:>8.4f}"
+                      f"{row['search_expansions']:>11}{row['kept_expansions']:>7}"
+                      f"{row['search_cost_gap']:>9.1e}{row['kept_mb']:>8.0f}"
+                      f"{r['peak_rss_mb']:>7.0f}", flush=True)
     if args.json:
         with open(args.json, "w") as out:
             json.dump(records, out, indent=1)

@@ -2,8 +2,7 @@
 
 Everything here is computed from the records `benchtrial.run_trial` wrote;
 only the example-city figure regenerates a city (from its seed, so it is the
-same city). Energies are the flown, simplified waypoints through the run's
-energy model; Direct ignores obstacles and is shown as a bound, never as a
+same city). Energies are the waypoints as flown (`planning.result.flown`); Direct ignores obstacles and is shown as a bound, never as a
 competitor. A saving is ``100 * (E_baseline - E_ecoflight) / E_baseline`` per
 trial, averaged over the trials where both found a path.
 """
@@ -173,8 +172,10 @@ def summary_markdown(records: list[dict], run: RunConfig) -> str:
         "",
         f"{len(records)} trials; cities {nx} x {ny} x {nz} cells at {run.resolution_m:g} m, "
         f"seed {run.seed}, clearance {run.clearance_m:g} m, margin {run.margin_m:g} m.",
-        "Energy: the flown, simplified waypoints through the run's energy model at the path's "
-        "cruise speed. Lattice energy: the planner's edge costs along the lattice cells. "
+        "Energy: the waypoints as flown at the path's cruise speed (`planning.result.flown`: "
+        "for the rotorcraft model the flight model, from hover at the start through its "
+        "accelerations and corner speeds to a stop at the goal; the paper model, which has no "
+        "power curve, by its own constant-speed sum). Lattice energy: the planner's edge costs along the lattice cells. "
         "Direct ignores obstacles: it is a lower bound, never flown. Means ± 95 % confidence "
         "half-width (Student t). A saving is 100·(E_baseline − E_EcoFlight)/E_baseline per "
         "trial, and (in brackets) the share of trials where EcoFlight's energy is not above "

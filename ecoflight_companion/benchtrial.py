@@ -9,9 +9,10 @@ machine, and be resumed: the same spec always gives the same record
 speed or the model, so every speed and model is compared on the same
 cities (a paired comparison).
 
-Every algorithm's path is judged the same way (`evaluate`): the flown,
-simplified waypoints through the chosen energy model at the path's cruise
-speed, and the lattice energy (the sum of the edge-cost table along the
+Every algorithm's path is judged the same way (`evaluate`): its waypoints
+as flown at the path's cruise speed (`planning.result.flown`: the flight
+model for the rotorcraft model, the paper model's constant-speed sum for the
+paper model), and the lattice energy (the sum of the edge-cost table along the
 lattice cells, which is what EcoFlight minimises). Every path but Direct's
 is checked legal against the same occupancy the planner used; Direct ignores
 obstacles and is recorded as a bound.
@@ -30,6 +31,7 @@ from ecoflight_companion.energy import EnergyModel, energy_model
 from ecoflight_companion.errors import EcoFlightError, NoPathError, PlanInputError
 from ecoflight_companion.planning import ALGORITHMS, PlanResult, plan
 from ecoflight_companion.planning.problem import path_cost
+from ecoflight_companion.planning.result import flown
 from ecoflight_companion.waypoints import segment_is_clear
 
 #: Start/goal pairs drawn before a trial gives up on its city.
@@ -178,21 +180,24 @@ def evaluate(result: PlanResult, city: maps.ObstacleMap, occupancy: maps.Occupan
              model: EnergyModel) -> dict:
     """The one judge of every algorithm's `PlanResult`: a JSON-ready dict.
 
-    ``energy_j`` is the flown waypoints through `model` at the path's cruise
-    speed; ``lattice_energy_j`` the model's edge costs along the lattice
+    ``energy_j`` and ``duration_s`` are the waypoints as flown at the path's
+    cruise speed (`planning.result.flown`: the flight model for the rotorcraft
+    model, the paper model's own constant-speed sum for the paper model); ``lattice_energy_j`` the model's edge costs along the lattice
     cells at that speed; ``legal`` is `is_legal`, or None for a bound.
     """
     waypoints = np.asarray(result.waypoints_m, dtype=float)
     speed = float(result.cruise_speed_mps)
+    energy_j, duration_s = flown(model, waypoints, speed,
+                                 acceptance_radius_m=result.acceptance_radius_m)
     table = model.edge_cost_table(city.resolution, city.vertical_resolution, speed)
     return {
         "status": "ok",
         "bound": bool(result.is_bound),
         "legal": None if result.is_bound else is_legal(city, occupancy, result.cells, waypoints),
-        "energy_j": model.path_energy_j(waypoints, speed),
+        "energy_j": energy_j,
         "lattice_energy_j": path_cost(result.cells, table),
         "length_m": float(np.linalg.norm(np.diff(waypoints, axis=0), axis=1).sum()),
-        "duration_s": model.path_duration_s(waypoints, speed),
+        "duration_s": duration_s,
         "cruise_speed_mps": speed,
         "cells": len(result.cells),
         "expansions": int(result.expansions),

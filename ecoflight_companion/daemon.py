@@ -2,20 +2,36 @@
 
     ecoflight-daemon --connect URL --map FILE [--profile FILE] [--listen 127.0.0.1:8750]
                      [--state-dir DIR] [--token-file FILE] [--reserve PCT]
-                     [--on-low-battery rtl|warn]
+                     [--clearance M] [--margin M] [--on-low-battery return|rtl|warn]
+                     [--keep-searches MB]
 
 One `Service` holds one MAVSDK link (reconnected with backoff when it drops),
 the map (loaded once; SIGHUP reloads it and keeps the old one if the new one
 is bad), the state dir (daemon_state) and a one-process planning pool, so a
 plan never blocks the event loop (the numba core holds the GIL: a thread
 would). The HTTP API is daemon_api. Every goal goes through the one upload
-flow, `pipeline.prepare` then `pipeline.deliver`, on the held link.
+flow, `pipeline.prepare` then `pipeline.deliver`, on the held link. Every plan
+keeps --clearance over roofs and --margin beside walls (a goal may ask for
+others), and a plan with a corner cut or leg it could not keep clear is
+refused, never flown.
 
-While a mission flies, the daemon compares the energy of the rest of it with
-the battery left above the reserve; when it falls short it replans to the
-same goal from where the vehicle is, and when that cannot be flown it does
-what --on-low-battery says (rtl: command RTL; warn: only say so in status
-and log).
+While a mission flies, the daemon compares the energy of the rest of it (as
+the vehicle will fly it: `flight_model`) with the battery left above the
+reserve. When it falls short it does what --on-low-battery says:
+
+return (default)
+    plan the least-energy path from where the vehicle is to over home (the
+    only landing spot the map vouches for) with the same planner, the same
+    battery check and the same verified upload as a goal, start it from its
+    first leg and follow it to touchdown (status: "low_battery" "returning",
+    with the return's planned energy). Only when no return fits the battery,
+    or planning or uploading it fails, does it command the autopilot's RTL,
+    saying why in status and log; any error on that path ends in RTL too.
+rtl
+    command the autopilot's RTL at once (its own straight line at its own
+    return altitude, which the map does not check).
+warn
+    only say so in status and log.
 
 This module is an edge: it does I/O and holds no physics.
 """
@@ -33,10 +49,11 @@ import stat
 import sys
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Coroutine, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -44,8 +61,17 @@ from aiohttp import web
 
 from ecoflight_companion import link as mavlink
 from ecoflight_companion import maps, pipeline
-from ecoflight_companion.cli.common import PROFILE_HELP, ArgumentParser, parse_floats, run
-from ecoflight_companion.daemon_api import GoalRequest, make_app
+from ecoflight_companion.cli.common import (
+    DEFAULT_CLEARANCE_M,
+    DEFAULT_MARGIN_M,
+    PROFILE_HELP,
+    ArgumentParser,
+    add_keepout_options,
+    check_keepout,
+    parse_floats,
+    run,
+)
+from ecoflight_companion.daemon_api import BadRequest, GoalRequest, make_app
 from ecoflight_companion.daemon_state import (
     GoalRecord,
     MissionRecord,
@@ -69,7 +95,10 @@ from ecoflight_companion.missionfiles import plan_text
 from ecoflight_companion.vehicle_limits import VehicleLimits, profile_limits
 
 DEFAULT_LISTEN = "127.0.0.1:8750"
-LOW_BATTERY_ACTIONS = ("rtl", "warn")
+LOW_BATTERY_ACTIONS = ("return", "rtl", "warn")
+#: Search trees kept for replans, MB: the bundled city's take ~70, a 2 km city's ~600.
+DEFAULT_KEEP_SEARCHES_MB = 300.0
+MAX_KEEP_SEARCHES_MB = 1.0e5
 BACKOFF_S = (0.5, 1.0, 2.0, 4.0, 8.0)  # waits between reconnection attempts, then the last
 POLL_S = 0.5  # telemetry poll period
 LOST_AFTER_FAILURES = 2  # consecutive failed polls (no heartbeat, no answer): link down
@@ -88,10 +117,15 @@ class Config:
     state_dir: Path
     profile_path: Path | None = None
     reserve_pct: float = 20.0
-    on_low_battery: str = "rtl"
+    on_low_battery: str = "return"
     timeout_s: float = 10.0
     #: (east, north) m/s the air moves: every plan and the remaining-energy check see it.
     wind_mps: tuple[float, float] = (0.0, 0.0)
+    #: Metres over roofs and beside walls every plan keeps, unless a goal asks for others.
+    clearance_m: float = DEFAULT_CLEARANCE_M
+    margin_m: float = DEFAULT_MARGIN_M
+    #: MB of search trees the planning worker keeps, so that replans reuse them (0: none).
+    keep_searches_mb: float = DEFAULT_KEEP_SEARCHES_MB
 
 
 def load_flyable_map(path: str | os.PathLike) -> maps.ObstacleMap:
@@ -118,11 +152,22 @@ def remaining_path_m(obstacle_map: maps.ObstacleMap, record: MissionRecord, curr
     return np.asarray(points, dtype=np.float64)
 
 
-def _planning_pool() -> ProcessPoolExecutor:
+def _planning_pool(keep_searches_mb: float) -> ProcessPoolExecutor:
     # spawn, not fork: MAVSDK runs threads, and a forked copy of them is undefined.
-    # The worker ends with the daemon however the daemon ends (_die_with_parent).
     return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_die_with_parent, initargs=(os.getpid(),))
+                               initializer=_init_worker,
+                               initargs=(os.getpid(), keep_searches_mb))
+
+
+def _init_worker(parent_pid: int, keep_searches_mb: float) -> None:
+    """Planning worker: die with the daemon, and keep searches so that a replan to the
+    same goal (the vehicle has moved, or a low-battery return) resumes the last search
+    instead of starting over (planning.keep_searches). In the initializer, so that a
+    restarted worker keeps them too."""
+    _die_with_parent(parent_pid)
+    from ecoflight_companion import planning
+
+    planning.keep_searches(keep_searches_mb)
 
 
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
@@ -184,6 +229,7 @@ class Service:
     def __init__(self, config: Config) -> None:
         self.config = config
         self.map = load_flyable_map(config.map_path)
+        check_keepout(self.map, config.clearance_m, config.margin_m)
         self.map_info = self._map_info()
         self.profile = (default_profile() if config.profile_path is None
                         else load_profile(config.profile_path))
@@ -210,8 +256,13 @@ class Service:
         self.vehicle_mission: dict | None = None  # the last comparison with the vehicle
         self.planning: dict | None = None
         self.alerts: deque[str] = deque(maxlen=20)
+        #: What the low-battery watcher did last: state (planning the return, returning,
+        #: returned, rtl, rtl failed, warned), the sentence why, the return's mission and
+        #: its planned energy.
+        self.low_battery: dict | None = None
         self._goal_lock = asyncio.Lock()
         self._battery_handled: set[str] = set()
+        self._watchers: set[asyncio.Task] = set()  # low-battery actions under way
         self._starting: set[str] = set()  # started here, not yet seen flying
         # Started missions the vehicle has flown in the air: the furthest item it reported.
         self._airborne: dict[str, int] = {}
@@ -225,15 +276,16 @@ class Service:
 
     async def start(self) -> None:
         """Start the planning worker and the link supervisor."""
-        self._pool = _planning_pool()
+        self._pool = _planning_pool(self.config.keep_searches_mb)
         await self._in_worker(_warm_up)
         self._tasks.append(asyncio.create_task(self._supervise(), name="link"))
 
     async def stop(self) -> None:
-        """Stop the supervisor, close the link, stop the worker."""
-        for task in self._tasks:
+        """Stop the supervisor and any low-battery action, close the link, stop the worker."""
+        tasks = [*self._tasks, *self._watchers]
+        for task in tasks:
             task.cancel()
-        await asyncio.gather(*self._tasks, return_exceptions=True)
+        await asyncio.gather(*tasks, return_exceptions=True)
         if self.link is not None:
             await self.link.close()
             self.link = None
@@ -244,7 +296,8 @@ class Service:
         """Load the map file again (SIGHUP); a bad file is refused and the old map kept."""
         try:
             new_map = load_flyable_map(self.config.map_path)
-        except MapError as error:
+            check_keepout(new_map, self.config.clearance_m, self.config.margin_m)
+        except InputError as error:
             self._alert(f"map reload refused, the previous map is kept: {error}")
             return False
         self.map = new_map
@@ -417,23 +470,28 @@ class Service:
     async def _fly_to(self, vehicle: mavlink.Link, goal: GoalRecord, request: GoalRequest) -> dict:
         self.planning = {"goal_id": goal.id, "step": "reading the vehicle"}
         self._set_goal(goal, "planning")
+        clearance_m, margin_m = self._keepout(request)
         state = await vehicle.state()
         self.home = state.home
         goal_m = request.goal_m
-        if goal_m is None:
+        if request.goal_geodetic is not None:
             lat, lon, alt_rel = request.goal_geodetic
             x, y, _ = maps.geodetic_to_enu(self.map, lat, lon, state.home[2])
             goal_m = (float(x), float(y), float(pipeline.height_m(self.map, state.home, alt_rel)))
+        elif goal_m is None:  # home: the low-battery return
+            goal_m = await self._in_worker(partial(
+                pipeline.return_goal_m, self.map, state.home, clearance_m=clearance_m,
+                margin_m=margin_m))
         flying = self._current_record(("started",))
         mission_id = self.state.new_mission_id()
         upload = pipeline.UploadRequest(
             map_path=self.config.map_path, goal_m=goal_m, url=self.config.url,
             speed=request.speed, end=request.end, reserve_pct=self.config.reserve_pct,
-            wind=self.config.wind_mps,
+            wind=self.config.wind_mps, clearance_m=clearance_m, margin_m=margin_m,
             out=self.state.mission_out(mission_id), timeout_s=self.config.timeout_s)
         self.planning["step"] = "planning"
         started_s = time.perf_counter()
-        prepared = await self._in_worker(pipeline.prepare, self.map, self.profile, state, upload)
+        prepared = await self._plan(state, upload)
         timings_s = {"planning": time.perf_counter() - started_s}
         record = MissionRecord(
             id=mission_id, goal_id=goal.id, flavour=prepared.mission.flavour,
@@ -481,12 +539,29 @@ class Service:
         return {"goal_id": goal.id, "mission_id": record.id, "started": started,
                 "summary": record.summary}
 
+    def _keepout(self, request: GoalRequest) -> tuple[float, float]:
+        """The goal's clearance and margin (the daemon's where it asks for none), held to
+        the map (BadRequest naming the key)."""
+        clearance_m = self.config.clearance_m if request.clearance_m is None \
+            else request.clearance_m
+        margin_m = self.config.margin_m if request.margin_m is None else request.margin_m
+        try:
+            return check_keepout(self.map, clearance_m, margin_m, names=("clearance", "margin"))
+        except InputError as error:
+            raise BadRequest(str(error)) from None
+
+    async def _plan(self, state: mavlink.VehicleState,
+                    upload: pipeline.UploadRequest) -> pipeline.Prepared:
+        """The daemon's one planning call, for goals and returns alike: `pipeline.prepare`
+        in the planning worker."""
+        return await self._in_worker(pipeline.prepare, self.map, self.profile, state, upload)
+
     async def _in_worker(self, function, *args):
         """Run `function(*args)` in the planning process; a crashed one is replaced."""
         try:
             return await asyncio.get_running_loop().run_in_executor(self._pool, function, *args)
         except BrokenProcessPool:
-            self._pool = _planning_pool()
+            self._pool = _planning_pool(self.config.keep_searches_mb)
             raise RuntimeError("the planning worker died; it was restarted") from None
 
     async def _arm_and_start(self, vehicle: mavlink.Link) -> None:
@@ -552,6 +627,9 @@ class Service:
                 and (record.id in self._airborne or record.id in self._resumed))
         if total > 0 and (current >= total or (down and furthest >= total - 1)):
             self._set_mission(record, "completed")
+            if self.low_battery and self.low_battery.get("mission_id") == record.id:
+                self.low_battery["state"] = "returned"
+                self._alert(f"mission {record.id}: the low-battery return ended on the ground.")
             return
         if down:
             self._set_mission(record, "stopped", f"the vehicle landed and disarmed at item "
@@ -562,7 +640,23 @@ class Service:
         shortfall = self._battery_shortfall(record, current)
         if shortfall is not None:
             self._battery_handled.add(record.id)
-            asyncio.create_task(self._low_battery(record, shortfall))
+            self._watch(self._low_battery(record, shortfall), f"low battery {record.id}")
+
+    def _watch(self, action: Coroutine, name: str) -> asyncio.Task:
+        """Run `action` as a task this service holds (so it is neither collected nor lost,
+        and `stop` cancels it) and whose failure is logged, never dropped."""
+        task = asyncio.create_task(action, name=name)
+        self._watchers.add(task)
+
+        def done(finished: asyncio.Task) -> None:
+            self._watchers.discard(finished)
+            if not finished.cancelled() and finished.exception() is not None:
+                _log.error("the %s task failed", name, exc_info=finished.exception())
+                self.alerts.append(f"the {name} task failed ({finished.exception()!r}); "
+                                   "the log has the traceback.")
+
+        task.add_done_callback(done)
+        return task
 
     def _battery_shortfall(self, record: MissionRecord, current: int) -> str | None:
         """The InsufficientBattery sentence for the rest of `record`, or None if it fits."""
@@ -590,26 +684,69 @@ class Service:
         return None
 
     async def _low_battery(self, record: MissionRecord, shortfall: str) -> None:
-        self._alert(f"mission {record.id}: the rest of the flight no longer fits the battery "
-                    f"({shortfall.rstrip('.')}); replanning from the vehicle's position.")
-        goal = self.goals.get(record.goal_id)
-        try:
-            await self.submit_goal(GoalRequest(goal_m=tuple(record.goal_m), goal_geodetic=None,
-                                               end=goal.request["end"] if goal else "land"))
+        """The rest of `record` no longer fits the battery: do what --on-low-battery says.
+
+        With "return", any failure of the planned return (no plan fits, the
+        upload fails, a bug) ends in the autopilot's RTL, with the sentence why.
+        """
+        why = (f"mission {record.id}: the rest of the flight no longer fits the battery "
+               f"({shortfall.rstrip('.')})")
+        action = self.config.on_low_battery
+        if action == "warn":
+            self.low_battery = {"state": "warned", "reason": f"{why}; --on-low-battery warn: "
+                                "the vehicle flies on."}
+            self._alert(self.low_battery["reason"])
             return
+        if action == "rtl":
+            await self._rtl(f"{why}; --on-low-battery rtl")
+            return
+        self.low_battery = {"state": "planning the return", "reason": why}
+        self._alert(f"{why}; planning the least-energy return home.")
+        try:
+            result = await self._return_home(record)
         except EcoFlightError as error:
-            reason = str(error)
-        if self.config.on_low_battery == "rtl" and self.link is not None:
-            try:
-                await self.link.return_to_launch()
-            except LinkError as error:
-                self._alert(f"no replan fits the battery ({reason.rstrip('.')}), and the RTL "
-                            f"command failed: {error}")
-            else:
-                self._alert(f"no replan fits the battery ({reason.rstrip('.')}); RTL commanded.")
+            await self._rtl(f"no planned return home: {str(error).rstrip('.')}")
+        except Exception as error:  # a bug must still end in the safe action
+            _log.exception("the planned return failed")
+            await self._rtl(f"the planned return failed ({error!r}; the log has the traceback)")
         else:
-            self._alert(f"no replan fits the battery ({reason.rstrip('.')}); "
-                        "--on-low-battery warn: the vehicle continues.")
+            energy_j = result["summary"]["energy_j"]
+            self.low_battery = {"state": "returning", "reason": why,
+                                "mission_id": result["mission_id"],
+                                "energy_j": energy_j, "energy_wh": round(energy_j / 3600.0, 3),
+                                "charge_pct": result["summary"].get("charge_pct")}
+            self._alert(f"returning home on mission {result['mission_id']}: "
+                        f"{energy_j / 3600.0:.2f} Wh planned, "
+                        f"{result['summary']['distance_m']:.0f} m.")
+
+    async def _return_home(self, record: MissionRecord) -> dict:
+        """Plan, check, upload, verify and start the least-energy way home from where the
+        vehicle is, as a goal: with the clearance and margin `record` was planned with."""
+        summary = record.summary
+        result = await self.submit_goal(GoalRequest(
+            goal_m=None, goal_geodetic=None, end="land",
+            clearance_m=summary.get("clearance_m"), margin_m=summary.get("margin_m")))
+        # The way home is not cut short in its turn: there is nothing better to do.
+        self._battery_handled.add(result["mission_id"])
+        if not result["started"]:
+            raise MissionError(f"the return {result['mission_id']} was uploaded but not "
+                               "started: the vehicle was on the ground.")
+        return result
+
+    async def _rtl(self, why: str) -> None:
+        """The safe action: the autopilot's own return to launch; `why` says why (a
+        sentence without its full stop)."""
+        vehicle = self.link
+        try:
+            if vehicle is None:
+                raise LinkError("the link is down")
+            await vehicle.return_to_launch()
+        except LinkError as error:
+            self.low_battery = {"state": "rtl failed", "reason": f"{why}; and the RTL command "
+                                f"failed: {str(error).rstrip('.')}."}
+        else:
+            self.low_battery = {"state": "rtl", "reason": f"{why}; RTL commanded."}
+        self._alert(self.low_battery["reason"])
 
     # -- what the API shows ------------------------------------------------
 
@@ -650,6 +787,7 @@ class Service:
             "mission": mission,
             "vehicle_mission": self.vehicle_mission,
             "planning": self.planning,
+            "low_battery": self.low_battery,
             "map": self.map_info,
             "goals": {"count": len(self.goals),
                       "last": None if not self.goals else self._goal_json(
@@ -746,15 +884,22 @@ def build_parser() -> ArgumentParser:
         help="file holding the bearer token every request must carry")
     add("--reserve", type=float, default=20.0, metavar="PCT",
         help="battery reserve in %% of capacity, 0 to below 100 (default 20)")
-    add("--on-low-battery", choices=LOW_BATTERY_ACTIONS, default="rtl",
-        help="when the rest of a flight no longer fits the battery and no replan does: "
-             "rtl (command return to launch, default) or warn (status and log only)")
+    add("--on-low-battery", choices=LOW_BATTERY_ACTIONS, default="return",
+        help="when the rest of a flight no longer fits the battery above the reserve: "
+             "return (default: plan, upload and fly the least-energy way home; the "
+             "autopilot's RTL only if none fits or it fails), rtl (the autopilot's RTL at "
+             "once) or warn (status and log only)")
+    add_keepout_options(parser)
     add("--wind", default="0,0", metavar="E,N",
         help="wind (east, north) in m/s, blowing to, below the profile's top speed; planned "
              "with (default 0,0)")
     add("--timeout", type=float, default=10.0, metavar="S",
         help="seconds to wait for the autopilot and for each answer, "
              f"{TIMEOUT_RANGE_S[0]:g} to {TIMEOUT_RANGE_S[1]:g} (default 10)")
+    add("--keep-searches", type=float, default=DEFAULT_KEEP_SEARCHES_MB, metavar="MB",
+        help="memory for the search trees the planner keeps so that replans reuse them, "
+             f"0 to {MAX_KEEP_SEARCHES_MB:g} MB (default {DEFAULT_KEEP_SEARCHES_MB:g}; the "
+             "bundled city's take about 70 MB, a 2 km city's about 600 MB)")
     add("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return parser
 
@@ -793,11 +938,12 @@ def _main(argv: Sequence[str] | None) -> int:
         raise InputError(f"refusing to listen on {host}, which is not loopback, without "
                          "--token-file: anyone on that network could fly the vehicle.")
     # Every option, the profile and the wind against it, before the service starts.
-    from ecoflight_companion.cli.common import (check_reserve, check_timeout, check_url,
-                                                check_wind)
+    from ecoflight_companion.cli.common import (check_range, check_reserve, check_timeout,
+                                                check_url, check_wind)
 
     check_timeout(args.timeout)
     check_reserve(args.reserve)
+    check_range(args.keep_searches, "--keep-searches", "MB", 0.0, MAX_KEEP_SEARCHES_MB)
     check_url(args.connect)
     wind = tuple(parse_floats(args.wind, "--wind", 2))
     check_wind(wind, default_profile() if args.profile is None else load_profile(args.profile))
@@ -805,7 +951,8 @@ def _main(argv: Sequence[str] | None) -> int:
                     state_dir=Path(args.state_dir).expanduser(),
                     profile_path=None if args.profile is None else Path(args.profile),
                     reserve_pct=args.reserve, on_low_battery=args.on_low_battery,
-                    timeout_s=args.timeout, wind_mps=wind)
+                    timeout_s=args.timeout, wind_mps=wind, clearance_m=args.clearance,
+                    margin_m=args.margin, keep_searches_mb=args.keep_searches)
     asyncio.run(serve(config, host, port, token))
     return 0
 

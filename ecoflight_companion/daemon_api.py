@@ -31,6 +31,7 @@ from typing import Protocol
 
 from aiohttp import web
 
+from ecoflight_companion.cli.common import MAX_MARGIN_M
 from ecoflight_companion.errors import (
     EcoFlightError,
     InputError,
@@ -64,8 +65,11 @@ class BadRequest(InputError):
 class GoalRequest:
     """A validated POST /v1/goals body.
 
-    Exactly one of goal_m (local ENU metres) and goal_geodetic (lat_deg,
-    lon_deg, alt_rel_m above home) is set. speed is "auto" or m/s.
+    At most one of goal_m (local ENU metres) and goal_geodetic (lat_deg,
+    lon_deg, alt_rel_m above home) is set: a body always has one; neither is
+    the daemon's own low-battery return (over home). speed is "auto" or m/s.
+    clearance_m and margin_m (metres over roofs, beside walls) are None for
+    the daemon's --clearance and --margin.
     """
 
     goal_m: tuple[float, float, float] | None
@@ -73,13 +77,17 @@ class GoalRequest:
     speed: str | float = "auto"
     end: str = "land"
     start_mission: bool = False
+    clearance_m: float | None = None
+    margin_m: float | None = None
 
     def to_json(self) -> dict:
         """The request as it was accepted (written to the state dir)."""
-        goal = (list(self.goal_m) if self.goal_m is not None else
+        goal = (list(self.goal_m) if self.goal_m is not None else "home"
+                if self.goal_geodetic is None else
                 dict(zip(("lat", "lon", "alt_rel"), self.goal_geodetic)))
         return {"goal": goal, "speed": self.speed, "end": self.end,
-                "start_mission": self.start_mission}
+                "start_mission": self.start_mission, "clearance": self.clearance_m,
+                "margin": self.margin_m}
 
 
 def _number(value: object, limit: float = math.inf) -> bool:
@@ -111,7 +119,10 @@ def parse_goal(body: object) -> GoalRequest:
     body : object
         The decoded JSON: ``{"goal": [x, y, z]}`` or ``{"goal": {"lat": .., "lon": ..,
         "alt_rel": ..}}``, optionally "speed" ("auto" or m/s > 0), "end"
-        (land, loiter, rtl) and "start_mission" (bool). No other keys.
+        (land, loiter, rtl), "start_mission" (bool), "clearance" (metres over
+        roofs, 0 to MAX_GOAL_HEIGHT_M; the daemon holds it below its map's
+        ceiling) and "margin" (metres beside walls, 0 to MAX_MARGIN_M). No other
+        keys.
 
     Returns
     -------
@@ -129,10 +140,9 @@ def parse_goal(body: object) -> GoalRequest:
     """
     if not isinstance(body, dict):
         raise BadRequest(f"the body must be a JSON object, got {type(body).__name__}.")
-    unknown = sorted(set(body) - {"goal", "speed", "end", "start_mission"})
+    unknown = sorted(set(body) - set(_KEYS))
     if unknown:
-        raise BadRequest(f"unknown key {_show(unknown[0])}; expected goal, speed, end, "
-                         "start_mission.")
+        raise BadRequest(f"unknown key {_show(unknown[0])}; expected {', '.join(_KEYS)}.")
     if "goal" not in body:
         raise BadRequest("the key 'goal' is missing; expected [x, y, z] or "
                          "{\"lat\", \"lon\", \"alt_rel\"}.")
@@ -174,8 +184,18 @@ def parse_goal(body: object) -> GoalRequest:
     start_mission = body.get("start_mission", False)
     if not isinstance(start_mission, bool):
         raise BadRequest(f"start_mission {_show(start_mission)} must be true or false.")
+    keepout = []
+    for key, limit in (("clearance", MAX_GOAL_HEIGHT_M), ("margin", MAX_MARGIN_M)):
+        value = body.get(key)
+        if value is not None and not (_number(value, limit) and value >= 0):
+            raise BadRequest(f"{key} {_show(value)} must be a number of metres from 0 to "
+                             f"{limit:g}.")
+        keepout.append(None if value is None else float(value))
     return GoalRequest(goal_m, goal_geodetic, speed if speed == "auto" else float(speed),
-                       end, start_mission)
+                       end, start_mission, *keepout)
+
+
+_KEYS = ("goal", "speed", "end", "start_mission", "clearance", "margin")
 
 
 class ServiceProtocol(Protocol):
@@ -219,7 +239,7 @@ async def _errors(request: web.Request, handler: Callable[[web.Request], Awaitab
         return await handler(request)
     except EcoFlightError as error:
         return error_response(status_for(error), str(error))
-    except web.HTTPRequestEntityTooLarge as error:
+    except web.HTTPRequestEntityTooLarge:
         return error_response(413, f"the body is larger than the "
                                    f"{request.app[_MAX_BODY]} bytes accepted.")
     except web.HTTPException as error:
@@ -382,6 +402,14 @@ OPENAPI: dict = {
                               "default": "auto", "description": "cruise ground speed, m/s"},
                     "end": {"type": "string", "enum": list(END_ACTIONS), "default": "land"},
                     "start_mission": {"type": "boolean", "default": False},
+                    "clearance": {"type": "number", "minimum": 0,
+                                  "maximum": MAX_GOAL_HEIGHT_M,
+                                  "description": "metres over roofs (default the daemon's "
+                                                 "--clearance; below the map's ceiling)"},
+                    "margin": {"type": "number", "minimum": 0, "maximum": MAX_MARGIN_M,
+                               "description": "metres beside walls (default the daemon's "
+                                              "--margin; at most half the map's narrower "
+                                              "side)"},
                 },
             },
             "GoalResult": {"type": "object", "required": ["mission_id", "goal_id", "summary"],

@@ -17,6 +17,7 @@ This module is an edge: it does file I/O and holds no physics.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import re
@@ -25,13 +26,17 @@ from dataclasses import asdict, dataclass, field, fields
 from datetime import datetime, timezone
 from pathlib import Path
 
+from ecoflight_companion.cli.common import shown
 from ecoflight_companion.errors import InputError
 from ecoflight_companion.mission import MISSION_ITEM_FIELDS, MissionItem
 
 GOAL_STATES = ("accepted", "planning", "verified", "rejected", "failed", "interrupted")
+#: "unreadable": a record whose stored items are malformed (`StateDir.load_missions`);
+#: what it held is unknown, so it is never compared with the vehicle nor flown.
 MISSION_STATES = ("planned", "verified", "started", "completed", "failed", "cleared",
-                  "superseded", "interrupted")
+                  "superseded", "interrupted", "unreadable")
 _ID = re.compile(r"^[gm]\d{6}$")
+_log = logging.getLogger("ecoflight.daemon")
 
 
 def utc_now() -> str:
@@ -81,6 +86,26 @@ class MissionRecord:
         """The items as MissionItem (NaN params were stored as null)."""
         return [MissionItem(**{k: (math.nan if d[k] is None else d[k])
                                for k in MISSION_ITEM_FIELDS}) for d in self.items]
+
+
+def items_problem(items: object) -> str | None:
+    """What is wrong with stored mission items (a phrase naming the item and the key), or
+    None when every item has every MissionItem field as a number (null for a NaN param)."""
+    if not isinstance(items, list):
+        return f"'items' is {type(items).__name__}, not a list"
+    for index, item in enumerate(items):
+        if not isinstance(item, dict):
+            return f"item {index} is {type(item).__name__}, not an object"
+        for key in MISSION_ITEM_FIELDS:
+            if key not in item:
+                return f"item {index} has no {key!r}"
+            value = item[key]
+            nullable = key.startswith("param")
+            if not ((value is None and nullable) or (
+                    isinstance(value, (int, float)) and not isinstance(value, bool)
+                    and math.isfinite(value) and abs(value) < 2**53)):
+                return f"item {index} has {key} {shown(value)}, not a number"
+    return None
 
 
 def items_to_json(items: Sequence[MissionItem]) -> list[dict]:
@@ -185,8 +210,22 @@ class StateDir:
         return self._load(self.goals_dir, GoalRecord)
 
     def load_missions(self) -> dict[str, MissionRecord]:
-        """Every mission on disk, by id, oldest first."""
-        return self._load(self.missions_dir, MissionRecord)
+        """Every mission on disk, by id, oldest first.
+
+        A record whose items are malformed (a hand edit, a foreign tool) is kept
+        as "unreadable", its items dropped, with one log line: the daemon then
+        takes what the vehicle holds as unknown instead of failing on it.
+        """
+        records = self._load(self.missions_dir, MissionRecord)
+        for record in records.values():
+            problem = items_problem(record.items)
+            if problem is not None:
+                record.error = (f"its state file {self.missions_dir / (record.id + '.json')} "
+                                f"holds malformed mission items ({problem}); what the vehicle "
+                                f"holds is taken as unknown")
+                _log.warning("mission %s (was %s): %s.", record.id, record.status, record.error)
+                record.status, record.items = "unreadable", []
+        return records
 
     @staticmethod
     def _load(directory: Path, record_type: type) -> dict:
@@ -211,4 +250,4 @@ class StateDir:
 
 
 __all__ = ["StateDir", "GoalRecord", "MissionRecord", "GOAL_STATES", "MISSION_STATES",
-           "items_to_json", "write_json_atomic", "utc_now", "valid_id"]
+           "items_to_json", "items_problem", "write_json_atomic", "utc_now", "valid_id"]

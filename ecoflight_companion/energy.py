@@ -90,8 +90,9 @@ _FIELDS: dict[str, _Field] = {
                                 physical=(0.1, 2.0)),
     "electrical_efficiency": _Field(float, 0.0, 1.0, "battery-to-shaft efficiency in (0, 1]",
                                     physical=(0.05, 1.0)),
-    "descent_recovery": _Field(
-        float, 0.0, 1.0, "share of descent power recovered, in [0, 1]", low_inclusive=True
+    "climb_power_factor": _Field(
+        float, 0.0, 3.0, "scale on the momentum-theory climb and descent power (1 = theory)",
+        physical=(0.05, 3.0),
     ),
     "battery_capacity_wh": _Field(float, 0.0, None, "battery capacity in watt-hours",
                                   physical=(0.1, 100_000.0)),
@@ -211,7 +212,7 @@ class DroneProfile:
     frontal_area_m2: float
     air_density_kg_m3: float
     electrical_efficiency: float
-    descent_recovery: float
+    climb_power_factor: float
     battery_capacity_wh: float
     min_speed_mps: float
     max_speed_mps: float
@@ -375,6 +376,9 @@ class EnergyModel(ABC):
     """
 
     name: str
+    #: What the model's cost counts. Only a model whose cost is an energy (J) may be
+    #: shown as Wh or as a share of the battery.
+    cost_unit: str = "J"
 
     def __init__(self, profile: DroneProfile | None = None) -> None:
         self.profile = profile if profile is not None else default_profile()
@@ -602,6 +606,8 @@ class PaperModel(EnergyModel):
     """
 
     name = "paper"
+    #: Its hover term is an impulse (N*s) added to energies (J): a score, not joules.
+    cost_unit = "paper units (N*s + J)"
 
     def _segments(self, delta_m, wind_en_mps, speed_mps):
         p = self.profile
@@ -627,6 +633,13 @@ class PaperModel(EnergyModel):
         return 0.5 * self.profile.mass_kg * np.maximum(gain, 0.0)
 
 
+#: Leishman (2006) ch. 2, the empirical curve through measured axial inflow in the
+#: vortex-ring and turbulent-wake states: v_i / v0 as a polynomial in x = v_z / v0 for -2 <= x <= 0 (coefficients kappa, k1 .. k4).
+_VORTEX_RING_FIT = np.array([1.15, -1.125, -1.372, -1.718, -0.655])
+#: Newton steps for the inflow: from its start it converges quadratically within 6-8.
+_INFLOW_ITERATIONS = 12
+
+
 class RotorcraftModel(EnergyModel):
     """Multirotor power model in watts; energy = electrical power x time.
 
@@ -646,10 +659,32 @@ class RotorcraftModel(EnergyModel):
     with the equivalent flat-plate area d0 s A = Cd * frontal area, shared
     with the paper model.
 
-    Vertical speed v_z adds the climb power W v_z; in descent a share
-    `descent_recovery` of W |v_z| is taken off, but the mechanical power never
-    falls below the blade-profile power (the rotors keep turning). Electrical
-    power = mechanical / electrical_efficiency.
+    Vertical speed v_z (up > 0) changes the induced power, by momentum theory
+    (Leishman, Principles of Helicopter Aerodynamics, 2nd ed., 2006, ch. 2.13-2.14
+    and ch. 5 for forward flight): the rotors' inflow v_i solves Glauert's
+    relation v_i = v0^2 / sqrt(V^2 + (v_z + v_i)^2) (at v_z = 0 it is the level
+    induced velocity above), and induced plus climb power is
+    T (v_z + v_i) with T = W. In hover that is the axial climb
+    P = T (v_z / 2 + sqrt(v_z^2 / 4 + v0^2)): a slow climb costs about T v_z / 2
+    more than hover, not W v_z, and a fast forward climb tends to W v_z. The
+    extra vertical power over level flight at the same V is therefore::
+
+        dP = c [W v_z + (1 + k) W (v_i(V, v_z) - v_i(V, 0))]
+
+    with c = `climb_power_factor` (1 = momentum theory; a profile fitted from a
+    log takes what the vehicle shows). In descent momentum theory fails in the
+    vortex-ring state (-2 v0 < v_z < 0, little forward speed): there the
+    inflow is Leishman's empirical fit to measured rotors (ch. 2:
+    v_i / v0 = kappa + k1 x + k2 x^2 + k3 x^3 + k4 x^4, x = v_z / v0, kappa
+    1.15, k1 -1.125, k2 -1.372, k3 -1.718, k4 -0.655, divided by kappa so that
+    it is 1 in hover; a measured rotor's, so without the (1 + k) above: power
+    falls only slowly from hover as a descent begins), and below
+    -2 v0 (windmill brake) momentum theory again, v_i = -v_z / 2 -
+    sqrt(v_z^2 / 4 - v0^2). The ring state fades with forward speed; we blend
+    the empirical and the Glauert figures linearly from V = 0 to V = v0 (an
+    assumption, not a measured law). The mechanical power never falls below
+    the blade-profile power (the rotors keep turning; nothing is regenerated).
+    Electrical power = mechanical / electrical_efficiency.
 
     Segment timing (what PX4 and ArduPilot do: horizontal and vertical speed
     limits are separate): a segment with horizontal length d_h and rise dz
@@ -694,9 +729,47 @@ class RotorcraftModel(EnergyModel):
         ratio = v**2 / (2 * v0**2)
         induced = self.induced_power_w * np.sqrt(np.sqrt(1 + ratio**2) - ratio)
         level = blade + induced + self._parasite * v**3
-        weight = self.profile.weight_n
-        vertical = np.where(vz >= 0, weight * vz, self.profile.descent_recovery * weight * vz)
-        return np.maximum(level + vertical, blade)
+        return np.maximum(level + self.vertical_power_w(v, vz), blade)
+
+    def induced_velocity_mps(self, airspeed_mps: np.ndarray, climb_mps: np.ndarray) -> np.ndarray:
+        """The momentum-theory inflow v_i (m/s): the root of Glauert's relation (class doc).
+
+        The largest root, the rotor's normal working state: Newton from
+        v0 + max(-v_z, 0), where v_i^2 (V^2 + (v_z + v_i)^2) - v0^4 >= 0 and
+        the function is convex and rising, so the iteration falls monotonically
+        onto the root.
+        """
+        v0 = self.hover_induced_velocity_mps
+        v, vz = np.broadcast_arrays(np.asarray(airspeed_mps, float), np.asarray(climb_mps, float))
+        lam = v0 + np.maximum(-vz, 0.0)
+        for _ in range(_INFLOW_ITERATIONS):
+            through = vz + lam
+            g = lam**2 * (v**2 + through**2) - v0**4
+            slope = 2 * lam * (v**2 + through**2) + 2 * lam**2 * through
+            lam = lam - g / np.maximum(slope, 1e-12)
+        return lam
+
+    def vertical_power_w(self, airspeed_mps: np.ndarray, climb_mps: np.ndarray) -> np.ndarray:
+        """Shaft power (W) that a vertical speed adds to level flight at the same air speed.
+
+        Zero at v_z = 0; momentum theory in climb, the empirical vortex-ring
+        fit in slow descent (class docstring), scaled by climb_power_factor.
+        """
+        v = np.asarray(airspeed_mps, dtype=np.float64)
+        vz = np.asarray(climb_mps, dtype=np.float64)
+        weight, v0 = self.profile.weight_n, self.hover_induced_velocity_mps
+        induced_gain = 1 + self.profile.induced_power_factor
+        level_inflow = self.induced_velocity_mps(v, np.zeros_like(vz))
+        glauert = weight * vz + induced_gain * weight * (self.induced_velocity_mps(v, vz)
+                                                          - level_inflow)
+        x = np.minimum(vz, 0.0) / v0
+        ring = np.polyval(_VORTEX_RING_FIT[::-1], x) / _VORTEX_RING_FIT[0]
+        windmill = -0.5 * x - np.sqrt(np.maximum(0.25 * x**2 - 1.0, 0.0))
+        axial_inflow = v0 * np.where(x >= -2.0, ring, windmill)
+        # the measured curve is a real rotor's already: no (1 + k) on it
+        empirical = weight * (vz + axial_inflow - v0)
+        blend = np.where(vz < 0, np.clip(1.0 - v / v0, 0.0, 1.0), 0.0)
+        return self.profile.climb_power_factor * (blend * empirical + (1 - blend) * glauert)
 
     def power_w(
         self, airspeed_mps: float | np.ndarray, climb_mps: float | np.ndarray = 0.0

@@ -16,12 +16,21 @@ docs/results/sitl_flights.md):
   (radius r / tan(theta / 2)) at no more than its acceleration sideways,
   so v_corner = sqrt(a r / tan(theta / 2)); a straight-on waypoint costs no
   speed, a reversal stops it;
+- PX4 (limits.autopilot "px4", its FlightTaskAuto and TrajectoryConstraints
+  rules): take-off at MPC_TKO_SPEED (ramped up over MPC_TKO_RAMP_T) below
+  MPC_LAND_ALT1, then MPC_Z_V_AUTO_UP; braking on PX4's curve
+  v^2 + (4 a^2 / j) v = 2 a d + v_f^2 (MPC_ACC_HOR, MPC_JERK_AUTO), so it slows
+  early and gently; corners at sqrt(MPC_XY_TRAJ_P a r tan(alpha / 2)) from the
+  horizontal angle alpha between the legs, no faster than it could stop at
+  the next point, taken at the curve's speed where it enters the acceptance
+  radius (it switches legs there); a stop ends within that radius;
 - before all of it, the motors' spool-up after arming (LIFTOFF_S);
 - stopping at the last waypoint, then the landing: down at the high landing
   speed to the low-landing height, then at the landing speed (ArduCopter
   LAND_SPEED_HIGH / LAND_ALT_LOW / LAND_SPEED; PX4 MPC_Z_V_AUTO_DN, slowing
   linearly in height from MPC_LAND_ALT1 to MPC_LAND_SPEED at MPC_LAND_ALT2),
-  then the touchdown detection and disarm (TOUCHDOWN_S).
+  then the touchdown detection and disarm (TOUCHDOWN_S; PX4 SIH takes longer,
+  vehicle_limits.PX4_TOUCHDOWN_S).
 
 Energy is the profile's electrical power (the rotorcraft model's
 `power_w(air speed, climb rate)`) times time, phase by phase; the air speed
@@ -36,7 +45,8 @@ controller blends the legs over a longer stretch); wind only changes the air
 speed the power sees, not the ground speeds the controller holds (in a
 strong head wind near the lean limit a real vehicle flies slower than asked);
 a leg too short to reach the corner speeds is flown as a triangle with the
-ends unchanged; the landing detector's delay is a constant. Loiter and RTL
+ends unchanged; the landing detector's delay is a constant; PX4's legs keep
+their full length though it turns inside the acceptance radius. Loiter and RTL
 ends stop at the last waypoint (RTL's own route home is the autopilot's,
 added by the caller as a path).
 
@@ -60,7 +70,7 @@ Example
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -80,6 +90,8 @@ TOUCHDOWN_S = 3.0
 #: From the arm command to lift-off: motor spool-up and the take-off ramp (seen on
 #: ArduCopter SITL 3.5 s, on PX4 SIH 4 s).
 LIFTOFF_S = 3.5
+#: PX4 MPC_TKO_RAMP_T default (s): the take-off speed is reached over it.
+PX4_TKO_RAMP_S = 3.0
 
 
 @dataclass(frozen=True)
@@ -105,6 +117,9 @@ def corner_speed_mps(turn_rad: float, accel_mps2: float, acceptance_m: float) ->
 
     The arc tangent to both legs at `acceptance_m` from the corner has radius
     acceptance_m / tan(turn / 2); flown at no more than `accel_mps2` sideways.
+    It is PX4's rule too (TrajectoryConstraints.hpp computeStartXYSpeedFromWaypoints:
+    sqrt(a d tan(alpha / 2)) with alpha = pi - turn the angle between the legs), where
+    the sideways acceleration is MPC_XY_TRAJ_P x MPC_ACC_HOR and the angle horizontal.
     """
     if turn_rad <= 1e-6:
         return math.inf
@@ -124,28 +139,61 @@ def _speed_change(v0: float, v1: float, accel: float, jerk: float) -> tuple[floa
     return t, 0.5 * (v0 + v1) * t
 
 
+def px4_braking_speed_mps(distance_m: float, final_mps: float, accel: float,
+                          jerk: float) -> float:
+    """PX4's fastest speed `distance_m` before a point to be passed at `final_mps`, m/s.
+
+    TrajMath.hpp computeMaxSpeedFromDistance: a constant deceleration with a
+    delay of 2 a / j at the current speed, v^2 + (4 a^2 / j) v = 2 a d + v_f^2.
+    """
+    lead = 4.0 * accel * accel / jerk
+    return 0.5 * (-lead + math.sqrt(lead * lead + 4.0 * (2.0 * accel * distance_m
+                                                           + final_mps * final_mps)))
+
+
+def _px4_slow_down(v0: float, v1: float, accel: float, jerk: float) -> tuple[float, float]:
+    """(time s, distance m) to slow from v0 to v1 > 0 on PX4's braking curve.
+
+    Riding v^2 + b v = 2 a x + v1^2 (b = 4 a^2 / j): dx = (2 v + b) dv / (2 a), so
+    the distance is (v0^2 - v1^2 + b (v0 - v1)) / (2 a) and the time
+    (2 (v0 - v1) + b ln(v0 / v1)) / (2 a): PX4 slows at 2 a v / (2 v + b),
+    well below a at low speed.
+    """
+    if v0 <= v1:
+        return 0.0, 0.0
+    lead = 4.0 * accel * accel / jerk
+    distance = (v0 * v0 - v1 * v1 + lead * (v0 - v1)) / (2.0 * accel)
+    return (2.0 * (v0 - v1) + lead * math.log(v0 / v1)) / (2.0 * accel), distance
+
+
+Change = Callable[[float, float, float, float], tuple[float, float]]
+
+
 def _leg(length_m: float, v_in: float, v_max: float, v_out: float, accel: float,
-         jerk: float) -> list[tuple[float, float]]:
-    """(duration s, mean speed m/s) of the leg's parts: speed up, cruise, slow down."""
-    t_up, d_up = _speed_change(v_in, v_max, accel, jerk)
-    t_down, d_down = _speed_change(v_max, v_out, accel, jerk)
-    if d_up + d_down <= length_m:
-        cruise = length_m - d_up - d_down
-        return [(t_up, 0.5 * (v_in + v_max)), (cruise / v_max if v_max > 0 else 0.0, v_max),
-                (t_down, 0.5 * (v_max + v_out))]
-    # Too short to reach v_max: find the peak speed by bisection (distance grows with it).
-    low, high = max(v_in, v_out), v_max
-    for _ in range(40):
-        peak = 0.5 * (low + high)
-        total = _speed_change(v_in, peak, accel, jerk)[1] + _speed_change(peak, v_out, accel,
-                                                                           jerk)[1]
-        low, high = (peak, high) if total < length_m else (low, peak)
-    peak = low
-    t_up, d_up = _speed_change(v_in, peak, accel, jerk)
-    t_down, d_down = _speed_change(peak, v_out, accel, jerk)
-    rest = max(length_m - d_up - d_down, 0.0)
-    return [(t_up, 0.5 * (v_in + peak)), (rest / peak if peak > 0 else 0.0, peak),
-            (t_down, 0.5 * (peak + v_out))]
+         jerk: float, slow_down: Change = _speed_change) -> list[tuple[float, float]]:
+    """(duration s, mean speed m/s) of the leg's parts: speed up, cruise, slow down.
+
+    `slow_down(v0, v1, accel, jerk)` gives the braking's (time, distance);
+    each part's mean speed is its distance over its time.
+    """
+    def parts(peak: float) -> tuple[list[tuple[float, float]], float]:
+        t_up, d_up = _speed_change(v_in, peak, accel, jerk)
+        t_down, d_down = slow_down(peak, v_out, accel, jerk)
+        return [(t_up, d_up), (t_down, d_down)], d_up + d_down
+
+    (up, down), total = parts(v_max)
+    peak = v_max
+    if total > length_m:
+        # Too short to reach v_max: find the peak speed by bisection (distance grows with it).
+        low, high = max(v_in, v_out), v_max
+        for _ in range(40):
+            peak = 0.5 * (low + high)
+            low, high = (peak, high) if parts(peak)[1] < length_m else (low, peak)
+        peak = low
+        (up, down), total = parts(peak)
+    rest = max(length_m - total, 0.0)
+    return [(t, d / t if t > 0 else 0.0) for t, d in (up, (rest / peak if peak > 0 else 0.0,
+                                                         rest), down)]
 
 
 def mission_flight(
@@ -208,15 +256,24 @@ def mission_flight(
             power = model.power_w(float(np.hypot(*air)), float(ground_velocity[2]))
         phases.append(Phase(name, float(duration_s), float(power * duration_s)))
 
-    def vertical(name: str, height_m: float, speed: float, z_mid: float) -> None:
+    def vertical(name: str, height_m: float, speed: float, z_mid: float,
+                 speed_up_mps2: float = accel) -> None:
         up = 1.0 if height_m > 0 else -1.0
-        for duration, mean in _leg(abs(height_m), 0.0, speed, 0.0, accel, jerk):
+        for duration, mean in _leg(abs(height_m), 0.0, speed, 0.0, speed_up_mps2, jerk):
             add(name, duration, np.array([0.0, 0.0, up * mean]), z_mid)
 
+    px4 = limits.autopilot == "px4"
     if takeoff_from_z_m is not None and points[0, 2] > takeoff_from_z_m:
-        add("spool-up", LIFTOFF_S, None, takeoff_from_z_m)
-        vertical("take-off", points[0, 2] - takeoff_from_z_m, limits.max_climb_mps,
-                 0.5 * (points[0, 2] + takeoff_from_z_m))
+        height = points[0, 2] - takeoff_from_z_m
+        add("spool-up", limits.liftoff_s or LIFTOFF_S, None, takeoff_from_z_m)
+        if limits.takeoff_speed_mps:  # PX4: slow near the ground, its speed ramped up
+            slow = min(height, limits.takeoff_slow_height_m or height)
+            ramp = limits.takeoff_speed_mps / (limits.takeoff_ramp_s or PX4_TKO_RAMP_S)
+            vertical("take-off", slow, limits.takeoff_speed_mps,
+                     takeoff_from_z_m + 0.5 * slow, ramp)
+            height -= slow
+        if height > 0:
+            vertical("take-off", height, limits.max_climb_mps, points[0, 2] - 0.5 * height)
 
     deltas = np.diff(points, axis=0)
     keep = np.linalg.norm(deltas, axis=1) > 1e-9
@@ -233,16 +290,44 @@ def mission_flight(
         elif delta[2] < 0:
             caps.append(limits.max_descent_mps * length / -delta[2])
         v_max.append(min(caps))
+    corner_accel = accel * (limits.corner_accel_scale or 1.0)
     # Corner speeds between legs; at rest before the first and after the last.
     corners = [0.0]
-    for a, b, va, vb in zip(deltas[:-1], deltas[1:], v_max[:-1], v_max[1:]):
-        cos_turn = float(np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b)))
-        turn = math.acos(min(max(cos_turn, -1.0), 1.0))
-        corners.append(min(va, vb, corner_speed_mps(turn, accel, radius)))
+    for k, (a, b, va, vb) in enumerate(zip(deltas[:-1], deltas[1:], v_max[:-1], v_max[1:])):
+        if px4:  # the angle between the legs' horizontal parts; overlapping points stop it
+            a, b = np.array([a[0], a[1], 0.0]), np.array([b[0], b[1], 0.0])
+        norms = float(np.linalg.norm(a) * np.linalg.norm(b))
+        if norms < 1e-12:  # a vertical leg: PX4 stops at its ends, ArduPilot nearly so
+            corners.append(0.0)
+            continue
+        turn = math.acos(min(max(float(np.dot(a, b)) / norms, -1.0), 1.0))
+        speed = min(va, vb, corner_speed_mps(turn, corner_accel, radius))
+        if px4:
+            # PX4 passes the corner no faster than it could stop at the next point, and
+            # switches legs on entering the acceptance radius, still on its braking curve.
+            if math.hypot(*deltas[k + 1][:2]) < radius:
+                speed = 0.0
+            speed = min(speed, px4_braking_speed_mps(lengths[k + 1], 0.0, accel, jerk))
+            speed = min(va, vb, px4_braking_speed_mps(radius, speed, accel, jerk))
+        corners.append(speed)
     corners.append(0.0)
+    slow_down: Change = _speed_change
+    if px4:
+        # To a stop: the braking curve to the acceptance radius, the rest at half that speed.
+        at_radius = px4_braking_speed_mps(radius, 0.0, accel, jerk)
+
+        def slow_down(v0: float, v1: float, a: float, j: float) -> tuple[float, float]:
+            if v1 > 0.0:
+                return _px4_slow_down(v0, v1, a, j)
+            if v0 <= at_radius:
+                return 2.0 * radius / max(v0, 1e-9) if v0 > 0 else 0.0, radius if v0 > 0 else 0.0
+            t, d = _px4_slow_down(v0, at_radius, a, j)
+            return t + 2.0 * radius / at_radius, d + radius
+
     for i, (delta, length, start) in enumerate(zip(deltas, lengths, starts)):
         direction = delta / length
-        for duration, mean in _leg(length, corners[i], v_max[i], corners[i + 1], accel, jerk):
+        for duration, mean in _leg(length, corners[i], v_max[i], corners[i + 1], accel, jerk,
+                                   slow_down):
             add("leg", duration, direction * mean, start[2] + 0.5 * delta[2])
 
     if land_to_z_m is not None and points[-1, 2] > land_to_z_m:
@@ -259,7 +344,7 @@ def mission_flight(
             add("landing", math.log(high_speed / slow) / rate if rate > 0 else blend / slow,
                 np.array([0.0, 0.0, -0.5 * (high_speed + slow)]), land_to_z_m + low + 0.5 * blend)
         add("landing", low / slow, np.array([0.0, 0.0, -slow]), land_to_z_m + 0.5 * low)
-        add("touchdown", TOUCHDOWN_S, None, land_to_z_m)
+        add("touchdown", limits.touchdown_s or TOUCHDOWN_S, None, land_to_z_m)
 
     return FlightEstimate(duration_s=float(sum(p.duration_s for p in phases)),
                           energy_j=float(sum(p.energy_j for p in phases)), phases=tuple(phases))

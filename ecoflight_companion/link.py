@@ -19,6 +19,7 @@ This module is an edge: it does I/O and holds no physics.
 from __future__ import annotations
 
 import asyncio
+import ctypes
 import json
 import logging
 import math
@@ -28,6 +29,7 @@ from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
 
 from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk
+from mavsdk.cmavsdk_loader import _cmavsdk_lib
 from mavsdk.asyncio.exceptions import MavsdkConnectionError, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
@@ -48,9 +50,29 @@ DEFAULT_URL = "udpin://0.0.0.0:14540"
 #: Longest wait for the limiting parameters at the first `state` of a link (seconds).
 PARAM_BUDGET_S = 5.0
 
-#: Tries of a mission transfer before a timeout is final (MAVSDK retries each message
-#: a few times, which 20 % packet loss can exhaust).
+#: A mission transfer (download or upload) that fails for want of an answer is started
+#: again while it has taken less than this many timeouts in all: MAVSDK retries each
+#: message a few times, which 20-30 % packet loss can exhaust.
 TRANSFER_ATTEMPTS = 3
+
+#: MAVSDK's wait for each answer before it sends again (its default is 0.5 s). The
+#: MAVLink mission protocol's default is 1.5 s; ArduPilot re-requests a missing upload
+#: item only once a second, so MAVSDK's five waits must span several of those.
+MESSAGE_TIMEOUT_S = 1.0
+
+#: While a telemetry stream a wait needs does not come, it is asked for again this often
+#: (a lost SET_MESSAGE_INTERVAL leaves ArduPilot silent: it streams only what is asked).
+STREAM_REREQUEST_S = 2.0
+
+# MAVSDK results of a transfer cut short by the link, not refused by the vehicle: a lost
+# answer (TIMEOUT), the vehicle still busy with an earlier try (ArduPilot DENIED to a
+# download, PX4 ERROR to a new MISSION_COUNT), its timeout of that try (CANCELLED), an
+# item repeated after a lost request (INVALID_SEQUENCE), or MAVSDK's own BUSY.
+_TRANSIENT_DOWNLOAD = {"TIMEOUT", "DENIED", "PROTOCOL_ERROR", "TRANSFER_CANCELLED",
+                       "INVALID_SEQUENCE", "BUSY", "UNKNOWN"}
+_TRANSIENT_UPLOAD = {"TIMEOUT", "PROTOCOL_ERROR", "TRANSFER_CANCELLED", "INVALID_SEQUENCE",
+                     "BUSY", "UNKNOWN"}
+_MAV_MISSION_OPERATION_CANCELLED = 15
 
 #: Telemetry rates this program needs; ArduPilot streams only what a link asks for.
 TELEMETRY_RATES_HZ = {"position": 4.0, "home": 1.0, "battery": 1.0, "in_air": 1.0,
@@ -73,6 +95,9 @@ _ALT_TOLERANCE_M = 0.01  # ArduPilot stores altitudes in centimetres
 # what a link asks for.
 RAW_RATES_HZ = {"SYS_STATUS": (1, 2.0), "GLOBAL_POSITION_INT": (33, 4.0),
                 "BATTERY_STATUS": (147, 1.0), "EKF_STATUS_REPORT": (193, 1.0)}
+# The streams a wait for one of MAVSDK's telemetry values asks for again while it waits.
+_STREAMS = {"home": ("home",), "position": ("position", "GLOBAL_POSITION_INT"),
+            "battery": ("battery", "SYS_STATUS", "BATTERY_STATUS")}
 _PREARM_CHECK = 1 << 28  # MAV_SYS_STATUS_PREARM_CHECK
 # EKF_STATUS_REPORT flags (ArduPilot): an absolute horizontal position, and not the
 # constant-position mode it holds before GPS is in use. Its pre-arm bit is healthy
@@ -363,11 +388,14 @@ class Link:
         return self.timeout_s if timeout_s is None else timeout_s
 
     async def _call(self, call: Awaitable, what: str, timeout_s: float | None,
-                    cancel: Callable[[], Awaitable] | None = None):
+                    cancel: Callable[[], Awaitable] | None = None,
+                    transient: frozenset[str] | set[str] = frozenset({"TIMEOUT"})):
         """Await one MAVSDK request, as LinkError on refusal or timeout.
 
         On a timeout the request runs on in MAVSDK (its own retries end it);
-        `cancel`, if given, asks MAVSDK to stop it at once.
+        `cancel`, if given, asks MAVSDK to stop it at once. A MAVSDK result in
+        `transient` (a lost answer, by default) is raised as `_NoAnswer`: worth
+        another try.
         """
         timeout_s = self._timeout(timeout_s)
         future = asyncio.ensure_future(call)
@@ -383,9 +411,9 @@ class Link:
                 f"the autopilot at {self.url} did not answer {what} within {timeout_s:g} s."
             ) from None
         except MavsdkError as error:
-            if _reason(error) == "TIMEOUT":
+            if _reason(error) in transient:
                 raise _NoAnswer(
-                    f"the autopilot at {self.url} did not answer {what} (TIMEOUT)."
+                    f"the autopilot at {self.url} did not answer {what} ({_reason(error)})."
                 ) from None
             raise LinkError(
                 f"the autopilot at {self.url} refused {what} ({_reason(error)})."
@@ -419,22 +447,45 @@ class Link:
 
     async def _latest(self, name: str, what: str, timeout_s: float | None,
                       accept: Callable[[object], bool]):
-        """The last `name` report MAVSDK holds if `accept`able, else the next one that is."""
+        """The last `name` report MAVSDK holds if `accept`able, else the next one that is.
+
+        While none comes, its streams (`_STREAMS`) are asked for again every
+        STREAM_REREQUEST_S: a lost rate request would otherwise leave ArduPilot
+        silent for the whole wait.
+        """
+        timeout_s = self._timeout(timeout_s)
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + timeout_s
         cached = await self._call(getattr(self._telemetry, name)(), f"the {what}", timeout_s)
         if accept(cached):
             return cached
-        return await self._first(getattr(self._telemetry, f"subscribe_{name}")(), what,
-                                 timeout_s, accept)
+        asked = 0
+        while True:
+            left = deadline - loop.time()
+            try:
+                return await self._first(getattr(self._telemetry, f"subscribe_{name}")(), what,
+                                         max(min(left, STREAM_REREQUEST_S), 0.0), accept)
+            except LinkError:
+                if loop.time() >= deadline - 0.05:
+                    again = f", though asked for {asked + 1} times" if asked else ""
+                    raise LinkError(f"no {what} arrived from {self.url} within "
+                                    f"{timeout_s:g} s{again}.") from None
+            asked += 1
+            # At most 1 s: a request the vehicle does not answer must not eat the wait.
+            await self.request_rates(min(1.0, max(deadline - loop.time(), 0.1)),
+                                     names=_STREAMS.get(name, ()))
 
     # -- telemetry -------------------------------------------------------
 
-    async def request_rates(self, timeout_s: float = 2.0) -> dict[str, bool]:
-        """Ask for the telemetry streams this program reads (TELEMETRY_RATES_HZ).
+    async def request_rates(self, timeout_s: float = 2.0,
+                            names: Sequence[str] | None = None) -> dict[str, bool]:
+        """Ask for the telemetry streams this program reads (TELEMETRY_RATES_HZ and
+        RAW_RATES_HZ; `names`: only those of them).
 
         An autopilot that streams them anyway may refuse or ignore the
         request, so a refusal is not an error: the return value says which
-        requests were acknowledged, and the reads that follow time out if a
-        stream truly never comes.
+        requests were acknowledged, and the reads that follow ask again while
+        a stream does not come, and time out if it truly never does.
         """
         async def ask(name: str, rate_hz: float) -> bool:
             setter = getattr(self._telemetry, f"set_rate_{name}")
@@ -449,10 +500,10 @@ class Link:
             return await self._command(_SET_MESSAGE_INTERVAL, f"the {name} rate request",
                                        timeout_s, message_id, 1e6 / rate_hz)
 
-        names = list(TELEMETRY_RATES_HZ)
-        answers = await asyncio.gather(*(ask(n, TELEMETRY_RATES_HZ[n]) for n in names),
-                                       *(ask_raw(n) for n in RAW_RATES_HZ))
-        return dict(zip(names + list(RAW_RATES_HZ), answers))
+        wanted = list(TELEMETRY_RATES_HZ) + list(RAW_RATES_HZ) if names is None else names
+        asks = [ask(n, TELEMETRY_RATES_HZ[n]) if n in TELEMETRY_RATES_HZ else ask_raw(n)
+                for n in wanted]
+        return dict(zip(wanted, await asyncio.gather(*asks)))
 
     async def _command(self, command: int, what: str, timeout_s: float | None,
                        *params: float) -> bool:
@@ -588,17 +639,19 @@ class Link:
     # -- mission ---------------------------------------------------------
 
     async def download_mission(self, timeout_s: float | None = None, *,
-                               attempts: int = TRANSFER_ATTEMPTS) -> list[MissionItem]:
+                               budget_s: float | None = None) -> list[MissionItem]:
         """The mission the vehicle holds now (for ArduPilot, item 0 is its home).
 
-        A transfer MAVSDK gives up as TIMEOUT (a lossy link) is tried again,
-        up to `attempts` times in all; silence for timeout_s is final.
+        A transfer cut short by the link (MAVSDK's TIMEOUT after its own
+        retries, or the vehicle still busy with an earlier transfer: see
+        _TRANSIENT_DOWNLOAD) is started again until `budget_s` (default
+        TRANSFER_ATTEMPTS x timeout_s) is spent; a refusal is final.
         """
-        async def once() -> list[MissionItem]:
+        async def once(left_s: float) -> list[MissionItem]:
             try:
                 items = await self._call(
-                    self._mission.download_mission(), "the mission download", timeout_s,
-                    self._mission.cancel_mission_download,
+                    self._mission.download_mission(), "the mission download", left_s,
+                    self._mission.cancel_mission_download, _TRANSIENT_DOWNLOAD,
                 )
             except LinkError as error:
                 if "NO_MISSION_AVAILABLE" in str(error):
@@ -606,7 +659,7 @@ class Link:
                 raise
             return [from_mavsdk(item) for item in items]
 
-        return await _retried(once, attempts)
+        return await _retried(once, self._budget(timeout_s, budget_s))
 
     async def upload_mission(
         self,
@@ -614,25 +667,32 @@ class Link:
         progress: Callable[[float], None] | None = None,
         timeout_s: float | None = None,
         *,
-        attempts: int = TRANSFER_ATTEMPTS,
+        budget_s: float | None = None,
     ) -> None:
         """Upload `items`, calling progress(fraction 0..1) as the vehicle takes them.
 
         `timeout_s` bounds each step: the upload fails if the vehicle takes
-        no item for that long (a silent link). A transfer MAVSDK gives up
-        as TIMEOUT (its own per-message retries exhausted: a lossy link) is
-        started again, up to `attempts` times in all; a refusal (DENIED, no
-        space, ...) is final at once.
+        no item for that long (a silent link). A transfer cut short by the
+        link (MAVSDK's TIMEOUT after its own per-message retries, or the
+        vehicle answering a restart while still busy with the try before:
+        _TRANSIENT_UPLOAD) is cancelled on the vehicle and started again
+        until `budget_s` (default TRANSFER_ATTEMPTS x timeout_s) is spent; a
+        refusal (DENIED, no space, unsupported, ...) is final at once.
+
+        On ArduPilot, which writes items as they arrive, a failed upload may
+        leave a mix of the old and the new mission: the caller puts a known
+        one back (`pipeline`).
         """
         timeout_s = self._timeout(timeout_s)
         plan = MissionPlan([to_mavsdk(item) for item in items])
 
-        async def once() -> None:
+        async def once(left_s: float) -> None:
             stream = self._mission.upload_mission_with_progress(plan)
+            step_s = min(timeout_s, left_s)
             try:
                 while True:
                     try:
-                        result, data = await asyncio.wait_for(anext(stream), timeout_s)
+                        result, data = await asyncio.wait_for(anext(stream), step_s)
                     except StopAsyncIteration:
                         return
                     if progress is not None and not math.isnan(data.progress):
@@ -641,17 +701,38 @@ class Link:
                 await self._cancel(self._mission.cancel_mission_upload)
                 raise LinkError(
                     f"the autopilot at {self.url} stopped taking mission items "
-                    f"(nothing for {timeout_s:g} s)."
+                    f"(nothing for {step_s:g} s)."
                 ) from None
             except MavsdkError as error:
-                kind = _NoAnswer if _reason(error) == "TIMEOUT" else LinkError
-                raise kind(
-                    f"the autopilot at {self.url} did not take the mission ({_reason(error)})."
-                ) from None
+                if _reason(error) not in _TRANSIENT_UPLOAD:
+                    raise LinkError(f"the autopilot at {self.url} did not take the mission "
+                                    f"({_reason(error)}).") from None
+                # PX4 stays busy with the abandoned try (and refuses a new one) until its
+                # partner cancels it or 5 s pass; ArduPilot lets its partner start over.
+                await self._send_mission_ack(_MAV_MISSION_OPERATION_CANCELLED)
+                raise _NoAnswer(f"the autopilot at {self.url} did not take the mission "
+                                f"({_reason(error)}).") from None
             finally:
                 await stream.aclose()
 
-        await _retried(once, attempts)
+        await _retried(once, self._budget(timeout_s, budget_s))
+
+    def _budget(self, timeout_s: float | None, budget_s: float | None) -> float:
+        """The time all tries of one transfer may take."""
+        return TRANSFER_ATTEMPTS * self._timeout(timeout_s) if budget_s is None else budget_s
+
+    async def _send_mission_ack(self, result: int) -> None:
+        """Send MISSION_ACK `result` (MAV_MISSION_RESULT) to the vehicle, unanswered."""
+        target = await self._system.get_system_id()
+        message = MavlinkMessage(
+            message_name="MISSION_ACK", system_id=0, component_id=0, target_system_id=target,
+            target_component_id=1, fields_json=json.dumps({
+                "target_system": target, "target_component": 1, "type": result,
+                "mission_type": 0}))
+        try:
+            await self._call(self._direct.send_message(message), "the mission cancel", 1.0)
+        except LinkError:
+            pass  # a lost cancel: the vehicle's own timeout ends its side
 
     async def clear_mission(self, timeout_s: float | None = None) -> None:
         """Remove every mission item from the vehicle."""
@@ -927,16 +1008,23 @@ class _NoAnswer(LinkError):
     trying again, where silence for the caller's whole timeout is not."""
 
 
-async def _retried(attempt: Callable[[], Awaitable], attempts: int):
-    """`attempt()`, again after a timeout, `attempts` times in all; a refusal ends it at once."""
-    for number in range(1, attempts + 1):
+async def _retried(attempt: Callable[[float], Awaitable], budget_s: float,
+                   pause_s: float = 0.5):
+    """`attempt(seconds left)`, again after a `_NoAnswer` while `budget_s` lasts (at least
+    once); a refusal ends it at once. The pause lets a lossy link's stragglers land."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + budget_s
+    number = 0
+    while True:
+        number += 1
         try:
-            return await attempt()
+            return await attempt(max(deadline - loop.time(), 0.1))
         except _NoAnswer as error:
-            if number == attempts:
+            if loop.time() + pause_s >= deadline:
                 message = str(error).rstrip(".")
-                raise LinkError(f"{message}, {attempts} attempts." if attempts > 1
+                raise LinkError(f"{message}, {number} attempts in {budget_s:g} s." if number > 1
                                 else f"{message}.") from None
+        await asyncio.sleep(pause_s)
 
 
 def _settle(future: asyncio.Future) -> None:
@@ -953,6 +1041,17 @@ def _reason(error: MavsdkError) -> str:
 
 
 _FLAVOURS = {Autopilot.PX4: "px4", Autopilot.ARDUPILOT: "ardupilot"}
+
+
+def _set_message_timeout(mavsdk: Mavsdk, seconds: float) -> None:
+    """Mavsdk::set_timeout_s, which the Python binding does not wrap: MAVSDK's wait for
+    each answer (commands, parameters, mission items) before it sends again."""
+    try:
+        setter = _cmavsdk_lib.mavsdk_set_timeout_s
+        setter.argtypes, setter.restype = [ctypes.c_void_p, ctypes.c_double], None
+        setter(mavsdk._mavsdk._handle, seconds)
+    except AttributeError:  # another binding: keep MAVSDK's default
+        _log.info("MAVSDK's message timeout cannot be set; it stays at its default")
 
 
 async def connect(url: str = DEFAULT_URL, *, timeout_s: float = 10.0) -> Link:
@@ -986,6 +1085,7 @@ async def connect(url: str = DEFAULT_URL, *, timeout_s: float = 10.0) -> Link:
     """
     log_subscribe(_log_mavsdk)
     mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
+    _set_message_timeout(mavsdk, MESSAGE_TIMEOUT_S)
     try:
         await mavsdk.add_any_connection(url)
     except MavsdkConnectionError as error:
@@ -1006,6 +1106,8 @@ __all__ = [
     "DEFAULT_URL",
     "TELEMETRY_RATES_HZ",
     "TRANSFER_ATTEMPTS",
+    "MESSAGE_TIMEOUT_S",
+    "STREAM_REREQUEST_S",
     "Battery",
     "VehicleState",
     "FlightState",

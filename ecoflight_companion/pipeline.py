@@ -65,6 +65,7 @@ from ecoflight_companion.errors import (
     Interrupted,
     MapError,
     LinkError,
+    NoPathError,
     PlanInputError,
     VerificationError,
 )
@@ -103,7 +104,10 @@ class UploadRequest:
 
     goal_m and start_m are ENU metres in the map's frame; start_m None means
     "where the vehicle is". speed is "auto" (energy-best) or m/s. out is a
-    directory, or a file name whose stem names the written files.
+    directory, or a file name whose stem names the written files. clearance_m
+    (over roofs) and margin_m (beside walls) are what the plan keeps from the
+    buildings, and what the start over home is chosen by.
+    track_sample_s is the period of the flown track recorded with start_mission.
     """
 
     map_path: str | Path
@@ -122,6 +126,9 @@ class UploadRequest:
     timeout_s: float = 10.0
     #: How long to keep trying to put the backup back while the link is silent.
     restore_timeout_s: float = 30.0
+    clearance_m: float = 2.0
+    margin_m: float = 1.0
+    track_sample_s: float = 0.25
 
 
 @dataclass(frozen=True)
@@ -184,6 +191,8 @@ class UploadResult:
             "distance_m": round(float(p.length_m), 1),
             "duration_s": round(self.duration_s, 1),
             "cruise_speed_mps": round(float(p.cruise_speed_mps), 2),
+            "clearance_m": float(p.clearance_m),
+            "margin_m": float(p.margin_m),
             "vehicle_limits": None if self.limits is None else {
                 key: value if not isinstance(value, float) else round(value, 2)
                 for key, value in self.limits.as_dict().items()},
@@ -283,10 +292,52 @@ def start_from_vehicle(
         home_x, home_y, _ = maps.geodetic_to_enu(obstacle_map, *state.home)
         if 0.0 <= home_x < width_m and 0.0 <= home_y < depth_m:
             x, y = home_x, home_y
-        ix, iy, _ = maps.enu_to_cell(obstacle_map, x, y, 0.0)
-        iz = int(occ.min_free_iz[iy, ix])
-        z = maps.cell_to_enu(obstacle_map, ix, iy, iz)[2]
+        z = _lowest_free_z(obstacle_map, occ, x, y)
     return (float(x), float(y), float(z)), on_ground
+
+
+def _lowest_free_z(obstacle_map: maps.ObstacleMap, occ: maps.Occupancy, x: float,
+                   y: float) -> float:
+    """The centre height of the lowest voxel a drone may occupy over (x, y)."""
+    ix, iy, _ = maps.enu_to_cell(obstacle_map, x, y, 0.0)
+    return float(maps.cell_to_enu(obstacle_map, ix, iy, int(occ.min_free_iz[iy, ix]))[2])
+
+
+def return_goal_m(obstacle_map: maps.ObstacleMap, home: tuple[float, float, float], *,
+                  clearance_m: float = 2.0, margin_m: float = 1.0) -> tuple[float, float, float]:
+    """Where a planned return ends: over `home`, in the lowest layer the clearance and
+    margin allow (its LAND goes straight down from there).
+
+    Parameters
+    ----------
+    obstacle_map : maps.ObstacleMap
+        With an origin.
+    home : (lat_deg, lon_deg, alt_amsl_m)
+    clearance_m, margin_m : as the return is planned with.
+
+    Raises
+    ------
+    PlanInputError
+        Home is off the map, or no drone may be over it (a building or its margin).
+
+    Example
+    -------
+    >>> return_goal_m(city, state.home)
+    (20.0, 20.0, 3.0)
+    """
+    x, y, _ = maps.geodetic_to_enu(obstacle_map, *home)
+    width_m, depth_m, _ = obstacle_map.extent_m
+    if not (0.0 <= x < width_m and 0.0 <= y < depth_m):
+        raise PlanInputError(f"home is at x={x:.1f}, y={y:.1f} m, outside the map, which spans "
+                             f"x 0..{width_m:g} and y 0..{depth_m:g} m: no return to it can "
+                             "be planned.")
+    occ = maps.occupancy(obstacle_map, clearance_m=clearance_m, margin_m=margin_m)
+    ix, iy, _ = maps.enu_to_cell(obstacle_map, x, y, 0.0)
+    if occ.min_free_iz[iy, ix] > occ.max_free_iz[iy, ix]:
+        raise PlanInputError(f"home (x={x:.1f}, y={y:.1f} m) lies in a building or within "
+                             f"the {margin_m:g} m margin of one: no return to it can be "
+                             "planned.")
+    return float(x), float(y), _lowest_free_z(obstacle_map, occ, x, y)
 
 
 def mission_flight_of(obstacle_map: maps.ObstacleMap, model: EnergyModel,
@@ -392,7 +443,8 @@ def prepare(obstacle_map: maps.ObstacleMap, profile: DroneProfile,
     PlanInputError
         The start (the vehicle, or request.start_m) or the goal cannot be flown.
     NoPathError
-        No path joins them.
+        No path joins them, or the plan has a corner cut or segment it could not
+        keep clear (`PlanResult.unresolved`): it is never flown.
     MissionError
         The path cannot become a mission (e.g. home on a rooftop).
 
@@ -412,15 +464,18 @@ def prepare(obstacle_map: maps.ObstacleMap, profile: DroneProfile,
                         "planned at that speed")
         speed = limits.max_speed_mps
     if request.start_m is None:
-        start_m, on_ground = start_from_vehicle(obstacle_map, maps.occupancy(obstacle_map),
-                                                state)
+        occ = maps.occupancy(obstacle_map, clearance_m=request.clearance_m,
+                             margin_m=request.margin_m)
+        start_m, on_ground = start_from_vehicle(obstacle_map, occ, state)
     else:
         start_m, on_ground = request.start_m, state.on_ground
     # Corners are cut by the vehicle's own acceptance radius (ArduCopter WPNAV_RADIUS).
     planned = plan(obstacle_map, start_m, request.goal_m, model, speed=speed,
-                   wind=request.wind,
+                   wind=request.wind, clearance_m=request.clearance_m,
+                   margin_m=request.margin_m,
                    acceptance_radius_m=max(limits.acceptance_radius_m or 0.0,
                                            DEFAULT_ACCEPTANCE_M))
+    _refuse_unresolved(planned)
     mission = mission_for_plan(obstacle_map, model, planned, state.home, on_ground=on_ground,
                                end=request.end, flavour=state.flavour, wind=request.wind,
                                limits=limits)
@@ -431,6 +486,24 @@ def prepare(obstacle_map: maps.ObstacleMap, profile: DroneProfile,
                         f"height, lowest clearance {crossed.lowest_clearance_m:.1f} m")
     return Prepared(start_m, on_ground, planned, mission, mission.summary.energy_j,
                     mission.summary.duration_s, limits, tuple(warnings))
+
+
+#: The waypoint rules whose breach would fly closer to a building than asked: a segment,
+#: or a corner's cut (the autopilot turns within its acceptance radius of the corner).
+UNSAFE_UNRESOLVED = ("segments", "chords")
+
+
+def _refuse_unresolved(planned: PlanResult) -> None:
+    """NoPathError if the plan has a segment or corner cut it could not keep clear."""
+    broken = {rule: planned.unresolved.get(rule, 0) for rule in UNSAFE_UNRESOLVED}
+    if any(broken.values()):
+        raise NoPathError(
+            f"the least-energy path has {broken['chords']} corner(s) whose cut (within the "
+            f"autopilot's {planned.acceptance_radius_m:g} m acceptance radius) and "
+            f"{broken['segments']} segment(s) that could not be kept "
+            f"{planned.margin_m:g} m beside and {planned.clearance_m:g} m over the "
+            "buildings; nothing is flown: give a smaller --margin or --clearance, or "
+            "another goal.")
 
 
 def mission_for_plan(obstacle_map: maps.ObstacleMap, model: EnergyModel, planned: PlanResult,
@@ -592,7 +665,8 @@ async def upload(request: UploadRequest, progress: Progress = _noop) -> UploadRe
         model = energy_model("rotorcraft", profile)
         # The planner's own checks, before any link: a bad goal or speed sends nothing.
         check_speed(request.speed, model)
-        make_problem(obstacle_map, request.start_m or request.goal_m, request.goal_m, model)
+        make_problem(obstacle_map, request.start_m or request.goal_m, request.goal_m, model,
+                     clearance_m=request.clearance_m, margin_m=request.margin_m)
     progress(Step("map", f"map {request.map_path}: {obstacle_map.nx} x {obstacle_map.ny} cells"))
 
     progress(Step("connect", f"connecting to {request.url}"))
@@ -661,7 +735,8 @@ async def repair_interrupted(vehicle: mavlink.Link, directory: Path, *, timeout_
     ------
     LinkError
         The vehicle holds neither and the previous mission could not be put
-        back (the record stays for the next try).
+        back (the record stays for the next try; the message says what the
+        vehicle holds).
     """
     said = []
     for path in pending_intents(directory):
@@ -669,6 +744,16 @@ async def repair_interrupted(vehicle: mavlink.Link, directory: Path, *, timeout_
         if intent.flavour != vehicle.flavour:
             continue  # another vehicle's
         held = await vehicle.download_mission()
+        elsewhere = intent.url != vehicle.url
+        if elsewhere and (mavlink.compare_missions(intent.new_items, held, vehicle.flavour)
+                          and mavlink.compare_missions(intent.previous_items, held,
+                                                       vehicle.flavour)):
+            # Made through another address and this vehicle holds neither of its missions:
+            # most likely another vehicle's record. Never put its mission on this one.
+            said.append(f"left the record {path} of an upload through {intent.url} alone: "
+                        f"the vehicle at {vehicle.url} holds neither of its missions")
+            progress(Step("repair", said[-1]))
+            continue
         if not mavlink.compare_missions(intent.new_items, held, vehicle.flavour):
             sentence = (f"an earlier upload was cut short after it completed: the vehicle "
                         f"holds its mission ({intent.new_plan})")
@@ -678,14 +763,15 @@ async def repair_interrupted(vehicle: mavlink.Link, directory: Path, *, timeout_
         else:
             progress(Step("repair", f"an earlier upload ({intent.new_plan}) was cut short "
                                     f"and left a mixed mission on the vehicle"))
-            put_back, how = await _restore(vehicle, intent.previous_items, timeout_s,
-                                           restore_timeout_s, progress)
-            if not put_back:
+            held_now, how = await _restore(vehicle, intent.previous_items, timeout_s,
+                                           restore_timeout_s, progress, new=intent.new_items)
+            if held_now not in ("previous", "new"):
                 raise LinkError(f"an earlier upload ({intent.new_plan}) was cut short and left "
                                 f"a mixed mission on the vehicle at {vehicle.url}; {how}; the "
                                 f"record {path} stays for the next try.")
+            kept = intent.previous_plan if held_now == "previous" else intent.new_plan
             sentence = (f"an earlier upload ({intent.new_plan}) was cut short and left a mixed "
-                        f"mission; {how} ({intent.previous_plan})")
+                        f"mission; {how} ({kept})")
         clear_intent(path)
         progress(Step("repair", sentence))
         said.append(sentence)
@@ -695,7 +781,12 @@ async def repair_interrupted(vehicle: mavlink.Link, directory: Path, *, timeout_
 async def _upload_and_verify(vehicle: mavlink.Link, mission: Mission, previous: list,
                              request: UploadRequest, result: UploadResult,
                              progress: Progress) -> None:
-    """Upload, read back, compare; on failure restore `previous` and raise."""
+    """Upload, read back, compare; on failure restore `previous` and raise.
+
+    An upload whose last answers were lost may yet be whole on the vehicle:
+    the restore reads the vehicle first and takes the new mission, verified,
+    where it finds it (then this returns, with a warning).
+    """
     def on_upload(fraction: float) -> None:
         progress(Step("upload", f"upload {fraction:.0%}", fraction))
 
@@ -716,47 +807,104 @@ async def _upload_and_verify(vehicle: mavlink.Link, mission: Mission, previous: 
         failure = VerificationError(
             f"the mission read back from {request.url} differs from the one sent "
             f"({'; '.join(differences[:3])})")
-    put_back, restored = await _restore(vehicle, previous, request.timeout_s,
-                                        request.restore_timeout_s, progress)
-    if put_back:
+    # Only a transfer that failed may have left the new mission whole (a read-back that
+    # differs says it did not).
+    held, restored = await _restore(vehicle, previous, request.timeout_s,
+                                    request.restore_timeout_s, progress,
+                                    new=mission.items if differences is None else None)
+    if held == "new":
+        result.uploaded = result.verified = True
+        clear_intent(intent_path(result.plan_path))
+        result.warnings.append(f"{str(failure).rstrip('.')}; read back, the vehicle holds the "
+                               f"new mission whole")
+        progress(Step("verify", f"verified: the vehicle holds the {len(mission.items)} items"))
+        return
+    if held == "previous":
         clear_intent(intent_path(result.plan_path))
     else:
-        restored += (f" (the upload record {intent_path(result.plan_path)} stays: the next "
-                     "start of ecoflight-upload or the daemon puts a known mission back)")
+        restored += (f"; the upload record {intent_path(result.plan_path)} stays: the next "
+                     "start of ecoflight-upload or the daemon puts a known mission back")
     files = f"the new mission is in {result.plan_path}, the previous one in {result.backup_path}"
     raise type(failure)(f"{str(failure).rstrip('.')}; {restored}; {files}.")
 
 
 async def _restore(vehicle: mavlink.Link, previous: Sequence[MissionItem], timeout_s: float,
-                   restore_timeout_s: float, progress: Progress) -> tuple[bool, str]:
-    """Put `previous` back on the vehicle, retrying while the link is silent (each try
-    waits at most `timeout_s`, all of them `restore_timeout_s`): whether the vehicle
-    holds it now, and a sentence saying how it went."""
+                   restore_timeout_s: float, progress: Progress, *,
+                   new: Sequence[MissionItem] | None = None) -> tuple[str, str]:
+    """Put `previous` back on the vehicle, or find `new` whole there; what it holds after,
+    and a sentence saying so.
+
+    Each pass reads the vehicle first (a restore, or an upload of `new`, whose last
+    answer was lost is found in place), then uploads `previous` (clears, if it is
+    empty); passes go on for `restore_timeout_s`, each transfer within min(timeout_s,
+    5 s) per step. Past that (within 3 such steps more), the vehicle is read once more
+    so that the sentence tells what it holds, not what the last answer said; a mission
+    that is neither (a mix of the two: take-off of one, waypoints of the other, maybe
+    no landing) is cleared rather than left to fly.
+
+    Returns
+    -------
+    ("previous" | "new" | "mixed" | "cleared" | "unknown", sentence)
+        "new" only where `new` is given.
+    """
     progress(Step("restore", f"putting the previous mission ({len(previous)} items) back"))
-    deadline = time.monotonic() + restore_timeout_s
-    attempt_timeout_s = min(timeout_s, 5.0)
-    while True:
+    flavour = vehicle.flavour
+    step_s = min(timeout_s, 5.0)
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + restore_timeout_s
+
+    def holds(wanted: Sequence[MissionItem] | None, held: Sequence[MissionItem]) -> bool:
+        return wanted is not None and not mavlink.compare_missions(wanted, held, flavour)
+
+    passes = 0
+    while loop.time() < deadline:
+        passes += 1
+        left_s = max(deadline - loop.time(), 0.1)
         try:
-            # One try per pass: this loop is the retry, bounded by the deadline.
-            held = await vehicle.download_mission(attempt_timeout_s, attempts=1)
-            if not mavlink.compare_missions(previous, held, vehicle.flavour):
-                return True, "the vehicle holds its previous mission"
+            held = await vehicle.download_mission(step_s, budget_s=min(3 * step_s, left_s))
+            if holds(previous, held):
+                return "previous", ("the vehicle holds its previous mission" if passes == 1
+                                    else "the previous mission was put back and verified")
+            if holds(new, held):
+                return "new", "the vehicle holds the new mission whole"
             if previous:
                 # As downloaded, the current flag may sit anywhere or nowhere; an upload
                 # needs it on exactly one item (MAVSDK: CURRENT_INVALID otherwise).
-                await vehicle.upload_mission(resequence(previous), timeout_s=attempt_timeout_s,
-                                             attempts=1)
+                await vehicle.upload_mission(resequence(previous), timeout_s=step_s,
+                                             budget_s=max(deadline - loop.time(), 0.1))
             else:
-                await vehicle.clear_mission(attempt_timeout_s)
-            held = await vehicle.download_mission(attempt_timeout_s, attempts=1)
-            if not mavlink.compare_missions(previous, held, vehicle.flavour):
-                return True, "the previous mission was put back and verified"
+                await vehicle.clear_mission(step_s)
         except LinkError:
-            pass  # silent or busy: try again until the deadline
-        if time.monotonic() >= deadline:
-            return False, (f"the previous mission could NOT be put back within "
-                           f"{restore_timeout_s:g} s")
+            pass  # silent or busy: the next pass reads back and tries again
         await asyncio.sleep(0.5)
+    # The last word is the vehicle's: read it once more, after its own upload timeout
+    # (ArduPilot 8 s, PX4 5 s) has ended any transfer still open on its side.
+    said = f"the previous mission could NOT be put back within {restore_timeout_s:g} s"
+    last_deadline = loop.time() + 3 * step_s
+    try:
+        held = await vehicle.download_mission(step_s, budget_s=2 * step_s)
+    except LinkError:
+        return "unknown", (f"{said}, and the vehicle's mission could not be read back: it may "
+                           f"hold a MIX of the previous and the new mission; do not fly it")
+    if holds(previous, held):
+        return "previous", ("the previous mission was put back and verified (its last "
+                            "answer had been lost)")
+    if holds(new, held):
+        return "new", "the vehicle holds the new mission whole"
+    if len(held) <= (1 if flavour == "ardupilot" else 0):  # ArduPilot's item 0 is home
+        return "cleared", f"{said}; the vehicle holds no mission"
+    neither = "neither the previous nor the new mission whole (a MIX of the two)"
+    try:
+        await vehicle.clear_mission(max(min(step_s, last_deadline - loop.time()), 0.5))
+        held = await vehicle.download_mission(
+            step_s, budget_s=max(last_deadline - loop.time(), 0.5))
+    except LinkError:
+        held = None
+    if held is not None and len(held) <= (1 if flavour == "ardupilot" else 0):
+        return "cleared", (f"{said}; the vehicle held {neither}, so it was cleared rather "
+                           f"than left to fly")
+    return "mixed", (f"{said}; the vehicle holds {neither}, which could not be cleared "
+                     f"either: do not fly it")
 
 
 async def _follow_flight(vehicle: mavlink.Link, request: UploadRequest, result: UploadResult,
@@ -774,7 +922,8 @@ async def _follow_flight(vehicle: mavlink.Link, request: UploadRequest, result: 
     # Generous: the mission's own duration three times over, plus take-off and landing.
     flight = await vehicle.follow_mission(
         result.mission.items, on_item, until_landed=request.end != "loiter",
-        timeout_s=request.timeout_s + 3.0 * result.duration_s + 120.0, on_wait=on_wait)
+        timeout_s=request.timeout_s + 3.0 * result.duration_s + 120.0, on_wait=on_wait,
+        sample_s=request.track_sample_s)
     result.flight = flight
     result.flight_energy_j = flight_energy_j(flight, profile)
     progress(Step("flight", f"mission done in {flight.duration_s:.0f} s"))
@@ -818,6 +967,7 @@ __all__ = [
     "UploadRequest", "UploadResult", "Prepared", "Step", "Progress", "prepare", "deliver",
     "repair_interrupted",
     "upload", "run",
-    "output_paths", "height_m", "start_from_vehicle", "mission_flight_of", "flight_energy_j", "cruise_speed_mps",
+    "output_paths", "height_m", "start_from_vehicle", "return_goal_m", "mission_flight_of",
+    "flight_energy_j", "cruise_speed_mps", "UNSAFE_UNRESOLVED",
     "DEFAULT_OUT_DIR",
 ]

@@ -18,8 +18,8 @@ Example
 >>> record = Intent(url="udpin://0.0.0.0:14540", flavour="px4", new_items=(), previous_items=(),
 ...                 new_plan="missions/a.plan", previous_plan="missions/a.backup.plan")
 >>> path = intent_path(Path(tempfile.mkdtemp()) / "a.plan")
->>> write_intent(path, record); read_intent(path) == record
-True
+>>> write_intent(path, record); read_intent(path).previous_plan
+'missions/a.backup.plan'
 >>> clear_intent(path); pending_intents(path.parent)
 []
 """

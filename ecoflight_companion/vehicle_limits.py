@@ -14,9 +14,12 @@ limit                     ArduCopter                         PX4 (multicopter)
 cruise speed              ANGLE_MAX (lean limit, see below)  MPC_XY_VEL_MAX, MPC_TILTMAX_AIR
 climb rate                WPNAV_SPEED_UP                     MPC_Z_V_AUTO_UP (MPC_Z_VEL_MAX_UP)
 descent rate              WPNAV_SPEED_DN                     MPC_Z_V_AUTO_DN (MPC_Z_VEL_MAX_DN)
+take-off                  WPNAV_SPEED_UP                     MPC_TKO_SPEED below
+                                                             MPC_LAND_ALT1 (MPC_TKO_RAMP_T)
 acceleration              WPNAV_ACCEL                        MPC_ACC_HOR
 jerk                      WPNAV_JERK                         MPC_JERK_AUTO
 waypoint radius           WPNAV_RADIUS                       NAV_ACC_RAD
+corner acceleration       WPNAV_ACCEL                        MPC_XY_TRAJ_P x MPC_ACC_HOR
 landing                   LAND_SPEED below LAND_ALT_LOW,     MPC_LAND_SPEED below
                           LAND_SPEED_HIGH (0: WPNAV_SPEED_DN) MPC_LAND_ALT2, slowing
                           above it                           to it from MPC_LAND_ALT1
@@ -28,9 +31,10 @@ flight at lean angle theta the rotors' thrust T holds the weight W
 (T cos theta = W) and its horizontal part the drag (T sin theta =
 1/2 rho Cd A v^2), so the fastest level flight is
 v = sqrt(2 W tan(theta_max) / (rho Cd A)). With ArduPilot SITL's default
-quad (profiles/arducopter-sitl.toml, Cd A fitted to its frame model) and
-ANGLE_MAX = 30 deg that is 10.3 m/s, the 10.0-10.3 m/s it was seen to cruise
-at when asked for 12. PX4 flies the mission speed up to MPC_XY_VEL_MAX, and
+quad (its frame model's drag area, 0.26 m^2) and ANGLE_MAX = 30 deg that is
+10.3 m/s, the 10.0-10.3 m/s it was seen to cruise at when asked for 12 (the
+shipped profiles/arducopter-sitl.toml, fitted to SITL's battery power, has a
+smaller power-equivalent drag area and stops at the 10 m/s of its log). PX4 flies the mission speed up to MPC_XY_VEL_MAX, and
 tilts at most MPC_TILTMAX_AIR: PX4 SIH's quad (1 kg, linear drag SIH_KDV
 1 N/(m/s)) at 45 deg cruises at 9.8 m/s, which profiles/px4-sih.toml plans with.
 
@@ -40,10 +44,10 @@ in its own units), limits out.
 Example
 -------
 >>> from ecoflight_companion.energy import load_profile, shipped_profile_path
->>> sitl = load_profile(shipped_profile_path("arducopter-sitl"))
->>> limits = vehicle_limits("ardupilot", {"ANGLE_MAX": 3000.0, "WPNAV_SPEED_UP": 250.0}, sitl)
+>>> iris = load_profile(shipped_profile_path("iris"))
+>>> limits = vehicle_limits("ardupilot", {"ANGLE_MAX": 1000.0, "WPNAV_SPEED_UP": 250.0}, iris)
 >>> round(limits.max_speed_mps, 1), limits.speed_limited_by
-(10.3, 'ANGLE_MAX 30 deg (lean limit)')
+(9.0, 'ANGLE_MAX 10 deg (lean limit)')
 >>> limits.max_climb_mps, limits.climb_limited_by
 (2.5, 'WPNAV_SPEED_UP')
 """
@@ -63,9 +67,16 @@ ARDUPILOT_PARAMS = ("ANGLE_MAX", "WPNAV_SPEED", "WPNAV_SPEED_UP", "WPNAV_SPEED_D
                     "LAND_SPEED_HIGH", "LAND_ALT_LOW")
 PX4_PARAMS = ("MPC_XY_VEL_MAX", "MPC_XY_CRUISE", "MPC_TILTMAX_AIR", "MPC_Z_V_AUTO_UP",
               "MPC_Z_V_AUTO_DN", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_LAND_SPEED",
-              "MPC_LAND_ALT1", "MPC_LAND_ALT2", "MPC_ACC_HOR", "MPC_JERK_AUTO", "NAV_ACC_RAD")
+              "MPC_LAND_ALT1", "MPC_LAND_ALT2", "MPC_ACC_HOR", "MPC_JERK_AUTO", "NAV_ACC_RAD",
+              "MPC_TKO_SPEED", "MPC_TKO_RAMP_T", "MPC_XY_TRAJ_P")
 PARAMS = {"ardupilot": ARDUPILOT_PARAMS, "px4": PX4_PARAMS}
 PROFILE = "profile"  # the name of the source when the vehicle did not say
+#: PX4 from touchdown to disarmed, s: the land detector's three stages
+#: (LNDMC_TRIG_TIME 1 s when every condition holds) and COM_DISARM_LAND 2 s
+#: would be 3 s; PX4 SIH took 9-10.5 s from reaching the ground to disarmed (its
+#: height estimate settles for seconds after the touchdown before the detector
+#: agrees, and the last metres come in slower than MPC_LAND_SPEED). Measured, not derived.
+PX4_TOUCHDOWN_S = 9.0
 
 
 @dataclass(frozen=True)
@@ -93,6 +104,20 @@ class VehicleLimits:
     #: Where the landing starts slowing from the high to the low speed (PX4
     #: MPC_LAND_ALT1); None: at land_alt_low_m, in one step (ArduCopter).
     land_alt_slow_m: float | None = None
+    #: Whose trajectory rules `flight_model` applies: "ardupilot" (S-curves,
+    #: symmetric), "px4" (PX4's braking distance and corner rule) or "profile".
+    autopilot: str = PROFILE
+    #: PX4's take-off: MPC_TKO_SPEED below MPC_LAND_ALT1 above the ground, reached
+    #: over MPC_TKO_RAMP_T; None: the take-off climbs at max_climb_mps (ArduCopter).
+    takeoff_speed_mps: float | None = None
+    takeoff_slow_height_m: float | None = None
+    takeoff_ramp_s: float | None = None
+    #: PX4 MPC_XY_TRAJ_P: the share of the acceleration limit used sideways in corners.
+    corner_accel_scale: float | None = None
+    #: On the ground: from the arm command to lift-off, and from touchdown to
+    #: disarmed (None: flight_model's LIFTOFF_S, TOUCHDOWN_S).
+    liftoff_s: float | None = None
+    touchdown_s: float | None = None
 
     def as_dict(self) -> dict:
         """JSON-ready, for summaries."""
@@ -155,6 +180,7 @@ def ardupilot_limits(params: Mapping[str, float], profile: DroneProfile) -> Vehi
         # 0 means "descend at WPNAV_SPEED_DN" above LAND_ALT_LOW (ArduCopter/land_detector)
         land_speed_high_mps=_given(params, "LAND_SPEED_HIGH", 0.01)
         or _given(params, "WPNAV_SPEED_DN", 0.01),
+        autopilot="ardupilot",
     )
 
 
@@ -183,6 +209,14 @@ def px4_limits(params: Mapping[str, float], profile: DroneProfile) -> VehicleLim
         land_alt_low_m=_given(params, "MPC_LAND_ALT2"),
         land_alt_slow_m=_given(params, "MPC_LAND_ALT1"),
         land_speed_high_mps=_tightest(profile.max_descent_mps, descent)[0],
+        autopilot="px4",
+        # FlightTaskAuto: the take-off climbs at MPC_TKO_SPEED while below MPC_LAND_ALT1
+        # (ramped up over MPC_TKO_RAMP_T), at MPC_Z_V_AUTO_UP above it.
+        takeoff_speed_mps=_given(params, "MPC_TKO_SPEED"),
+        takeoff_slow_height_m=_given(params, "MPC_LAND_ALT1"),
+        takeoff_ramp_s=_given(params, "MPC_TKO_RAMP_T"),
+        corner_accel_scale=_given(params, "MPC_XY_TRAJ_P"),
+        touchdown_s=PX4_TOUCHDOWN_S,
     )
 
 
@@ -226,4 +260,4 @@ def limited_profile(profile: DroneProfile, limits: VehicleLimits) -> DroneProfil
 
 __all__ = ["VehicleLimits", "vehicle_limits", "ardupilot_limits", "px4_limits",
            "profile_limits", "limited_profile", "lean_limited_speed_mps", "PARAMS",
-           "ARDUPILOT_PARAMS", "PX4_PARAMS"]
+           "ARDUPILOT_PARAMS", "PX4_PARAMS", "PX4_TOUCHDOWN_S"]

@@ -744,6 +744,23 @@ class _Refiner:
                 k += 1
         return w, changed
 
+    def prune(self, w: list, pinned: set) -> tuple[list, bool]:
+        """Drop every waypoint that is redundant: without it every rule still holds and the
+        flight costs no more (after a polish has moved its neighbours, a corner often is)."""
+        changed = False
+        k = 1
+        while k < len(w) - 1:
+            edit = None
+            if w[k] not in pinned:
+                edit = self.replace(w, k, k, pinned, must_fix=False, budget_j=self.energy(w),
+                                    drop_only=True)
+            if edit is not None:
+                w, changed = edit, True
+                k = max(1, k - 1)
+            else:
+                k += 1
+        return w, changed
+
     def repair(self, w: list, pinned: set) -> tuple[list, bool]:
         """Drop or move every corner whose cut chord breaks the distance rule: the corner
         itself, else one of its neighbours (so that it turns less or elsewhere), else the
@@ -894,9 +911,12 @@ def flight_cells(
        REPAIR_CHOICES that pass) where its segments and chord, and its neighbours'
        chords, pass; else one of its neighbours is moved or merged with it so that
        it passes. Pinned waypoints stay, or move within their column.
-    4. Repeat 2-3 until nothing changes (at most REFINE_ROUNDS rounds).
-    5. Polish (`polish=True`): move corners, off the lattice path, to neighbouring
-       voxel centres while the energy falls and every rule holds (`_Refiner.polish`).
+    4. Prune: drop every waypoint without which every rule still holds and the
+       energy does not rise (`_Refiner.prune`).
+    5. Repeat 2-4 until nothing changes (at most REFINE_ROUNDS rounds).
+    6. Polish (`polish=True`): move corners, off the lattice path, to neighbouring
+       voxel centres while the energy falls and every rule holds (`_Refiner.polish`),
+       then steps 2-4 again.
 
     Every segment of the result passes both rules (`segment_is_clear` and
     `keepout.segment_is_clear`): the string pulling only keeps such segments
@@ -947,7 +967,7 @@ def refine_waypoints(
     local_energy_j: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
     polish: bool = True,
 ) -> Waypoints:
-    """Steps 2-5 of `flight_cells` on waypoints already made (voxel cells [M, 3] whose
+    """Steps 2-6 of `flight_cells` on waypoints already made (voxel cells [M, 3] whose
     segments pass both rules): tidy, repair, and (`polish`) polish them.
 
     `pinned_cells` are waypoints to keep (see `flight_cells`). Returns `Waypoints`
@@ -965,7 +985,8 @@ def refine_waypoints(
     for round_ in range(REFINE_ROUNDS + 1):
         w, tidied = refiner.tidy(w, pinned, budget_j)
         w, repaired = refiner.repair(w, pinned)
-        if tidied or repaired:
+        w, pruned = refiner.prune(w, pinned)
+        if tidied or repaired or pruned:
             continue
         if not polish or round_ == REFINE_ROUNDS:
             break

@@ -25,6 +25,11 @@ mock.texts (its STATUSTEXTs: simulated time, severity, text).
 Command line: ``sitl-mock --out udp:127.0.0.1:14540 [--flavour px4|ardupilot] ...``
 (see ``sitl-mock --help``).
 
+Beside the mock, for tests and benchmarks: ``sitl_mock.mission_client`` reads and
+writes a vehicle's mission in plain pymavlink (an independent check of what it
+holds), and ``sitl_mock.relay`` puts the mock's faults between a ground station
+and a real SITL.
+
 How closely it follows the real autopilots, and what was checked on which
 (ArduCopter V4.7.0-dev SITL and PX4 v1.17.0-alpha1 SIH SITL, ../shared):
 

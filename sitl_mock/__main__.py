@@ -37,6 +37,14 @@ and PX4 v1.17.0-alpha1 SITL with SIH, through pymavlink and MAVSDK 4.1):
   missions     a plan uploaded in flight keeps the current item (both); MISSION_SET_CURRENT
                jumps (both); MAV_CMD_DO_SET_MISSION_CURRENT too on ArduPilot, UNSUPPORTED
                on PX4; MISSION_CURRENT.total counts home out on ArduPilot
+  lossy links  --loss drops whole datagrams both ways; mission uploads run on the real
+               timers: the missing item re-requested every 1 s (ArduPilot) / 250 ms
+               (PX4), the upload given up 8 s after the last item (ArduPilot, MISSION_ACK
+               CANCELLED) / 5 s after the last mission message (PX4, no ACK); while it
+               receives, ArduPilot answers downloads DENIED and PX4 ignores them; a
+               repeated last item after the final ACK is lost: PX4 ACCEPTED, ArduPilot
+               ERROR (its mission is in place); ArduPilot writes items as they arrive, so
+               an upload cut short leaves a mix of the new and the old mission
   battery      its own momentum-theory power model (not the planner's): ArduPilot
                SITL's 3 kg quad ~350 W hovering at a fixed 12.6 V, BATT_CAPACITY
                3300 mAh; PX4 an Iris-class 1.5 kg quad ~170 W, 4S; SYS_STATUS and

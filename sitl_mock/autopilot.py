@@ -644,6 +644,9 @@ class MockAutopilot:
         """MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT: jump there, echo MISSION_CURRENT."""
         if not self.missions.set_current(seq):
             return False
+        # Echo the seq asked for before any instant item moves it on, as both autopilots
+        # do (ArduPilot's handle_mission_set_current: GCSs take it as the ACK).
+        self.mav.send(self._encode("MISSION_CURRENT", time.monotonic()))
         events = self.vehicle.set_current(seq)
         if not events.started:
             events.started = [seq]  # ArduPilot says "Mission: N ..." either way

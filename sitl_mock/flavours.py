@@ -93,8 +93,11 @@ class Flavour:
     atomic_upload: the stored plan changes only when an upload completes (PX4);
         otherwise items are written as they arrive and the count truncates (ArduPilot).
     home_slot: mission item 0 is the home position, writes to it are ignored (ArduPilot).
-    request_retry_s / max_request_retries: how often and how many times the vehicle
-        re-requests a missing item during an upload before it gives up.
+    request_retry_s: during an upload, the vehicle requests the missing item again after
+        this long without it (ArduPilot 1 s, PX4 250 ms), for as long as the upload lives.
+    upload_timeout_s: it gives the upload up after this long without hearing from its
+        partner (ArduPilot: without a new item, 8 s, then MISSION_ACK CANCELLED; PX4:
+        without any mission message, 5 s, then STATUSTEXT "Operation timeout" and no ACK).
     streams_by_default: streams telemetry without being asked (PX4) or only what a
         link requests with SET_MESSAGE_INTERVAL / REQUEST_DATA_STREAM (ArduPilot).
     capacity: items per mission type.
@@ -116,7 +119,7 @@ class Flavour:
     atomic_upload: bool
     home_slot: bool
     request_retry_s: float
-    max_request_retries: int
+    upload_timeout_s: float
     streams_by_default: bool
     capacity: dict[int, int]
     flight_sw_version: int
@@ -159,9 +162,10 @@ PX4 = Flavour(
     autopilot=mavlink.MAV_AUTOPILOT_PX4,
     atomic_upload=True,
     home_slot=False,
-    # mavlink_mission.cpp: MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT 250 ms (the spec's item timeout)
+    # mavlink_mission.h: MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT 250 ms (the spec's item
+    # timeout), MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT 5 s since the last message received
     request_retry_s=0.25,
-    max_request_retries=8,
+    upload_timeout_s=5.0,
     streams_by_default=True,
     # dataman: NUM_MISSIONS_SUPPORTED, fence and safe-point storage
     capacity={
@@ -191,9 +195,10 @@ ARDUPILOT = Flavour(
     autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
     atomic_upload=False,
     home_slot=True,
-    # MissionItemProtocol::update: re-request once a second, give up after 8 s
+    # MissionItemProtocol::update: re-request after 1 s (wp_recv_timeout_ms, plus any stream
+    # slow-down), give up 8 s after the last item received (upload_timeout_ms)
     request_retry_s=1.0,
-    max_request_retries=8,
+    upload_timeout_s=8.0,
     streams_by_default=False,
     capacity={
         mavlink.MAV_MISSION_TYPE_MISSION: 724,  # SITL's storage: 724 commands

@@ -2,10 +2,27 @@
 
 Follows mavlink.io/en/services/mission.html: upload (MISSION_COUNT ->
 MISSION_REQUEST_INT ... -> MISSION_ACK, the vehicle re-requesting a missing
-item on its own timeout), download (MISSION_REQUEST_LIST -> MISSION_COUNT ->
-MISSION_REQUEST_INT -> MISSION_ITEM_INT ...), MISSION_CLEAR_ALL,
-MISSION_SET_CURRENT (handled by the autopilot, which flies it). The flavour
-decides what the spec leaves open (see flavours.py): PX4 swaps the stored
+item on its own timer), download (MISSION_REQUEST_LIST -> MISSION_COUNT ->
+MISSION_REQUEST_INT -> MISSION_ITEM_INT ...; stateless on the vehicle's
+side, the ground station re-requests), MISSION_CLEAR_ALL,
+MISSION_SET_CURRENT (handled by the autopilot, which flies it).
+
+On a lossy link it answers as the real ones do (ArduPilot's
+GCS_MAVLink/MissionItemProtocol.cpp and GCS_Common.cpp, PX4's
+mavlink_mission.cpp): during an upload it re-requests the missing item every
+1 s (ArduPilot) or 250 ms (PX4) and gives up 8 s after the last item
+(ArduPilot, MISSION_ACK CANCELLED) or 5 s after the last mission message
+(PX4, "Operation timeout", no ACK). While it receives, ArduPilot answers
+downloads and clears of that mission type DENIED / ERROR, lets only the
+uploader start over with a new MISSION_COUNT, and NACKs an item out of
+sequence (INVALID_SEQUENCE) without ending the upload; PX4 ignores downloads,
+clears and unexpected items (saying "Busy" in a STATUSTEXT), answers a new
+MISSION_COUNT ERROR once an item has arrived, and ends the upload on its
+partner's MISSION_ACK CANCELLED. After an upload, a repeat of its last item
+(the final ACK was lost) is ACCEPTED again by PX4 and answered ERROR by
+ArduPilot, whose mission is in place all the same.
+
+The flavour decides what the spec leaves open (see flavours.py): PX4 swaps the stored
 plan in only when an upload completes; ArduPilot writes items as they
 arrive, keeps home in item 0 and answers downloads the way AP_Mission stores
 them. A completed upload keeps the current item where the new plan has it
@@ -78,7 +95,7 @@ class _Upload:
     partner: tuple[int, int]
     received: list[Item]
     last_request_s: float
-    retries: int = 0
+    last_receive_s: float  # the last message that keeps the upload alive (Flavour.upload_timeout_s)
 
 
 class MissionServer:
@@ -171,23 +188,33 @@ class MissionServer:
             self._on_request(msg.seq, mission_type, partner)
         elif kind == "MISSION_CLEAR_ALL":
             self._on_clear(mission_type, partner)
+        elif kind == "MISSION_ACK":
+            self._on_ack(msg.type, partner, now_s)
 
     def tick(self, now_s: float) -> None:
-        """Re-request a missing upload item, or give the upload up, on the flavour's timeout."""
+        """Re-request the missing upload item after the flavour's retry period, or give
+        the upload up after its protocol timeout (`Flavour.upload_timeout_s`)."""
         upload = self.upload
-        if upload is None or now_s - upload.last_request_s < self.flavour.request_retry_s:
+        if upload is None:
             return
-        if upload.retries >= self.flavour.max_request_retries:
+        if now_s - upload.last_receive_s > self.flavour.upload_timeout_s:
             self.upload = None
-            if self.flavour.name == "ardupilot":
+            if self.flavour.name == "ardupilot":  # MissionItemProtocol::update
                 self._ack(upload.partner, mavlink.MAV_MISSION_OPERATION_CANCELLED,
                           upload.mission_type)
-            self.emit(self.mav.statustext_encode(
-                mavlink.MAV_SEVERITY_WARNING, b"Mission upload timeout"))
+                self._say(b"Mission upload timeout")
+            else:  # MavlinkMissionManager::send: no ACK
+                self._say(b"Operation timeout")
             return
-        upload.retries += 1
-        self.rerequests += 1
-        self._request(upload, now_s)
+        if now_s - upload.last_request_s >= self.flavour.request_retry_s:
+            self.rerequests += 1
+            self._request(upload, now_s)
+
+    def _busy(self, mission_type: int) -> bool:
+        """An upload is under way that blocks this request: ArduPilot locks the one mission
+        type being uploaded (a MissionItemProtocol each), PX4 its whole mission manager."""
+        return self.upload is not None and (self.flavour.atomic_upload
+                                            or self.upload.mission_type == mission_type)
 
     def _on_count(self, count: int, mission_type: int, partner: tuple[int, int],
                   now_s: float) -> None:
@@ -195,6 +222,22 @@ class MissionServer:
             code, self.reject_next_upload = self.reject_next_upload, None
             self._ack(partner, code, mission_type)
             return
+        upload = self.upload
+        if self._busy(mission_type):
+            if self.flavour.atomic_upload:  # mavlink_mission.cpp, state GETLIST
+                upload.last_receive_s = now_s
+                if partner != upload.partner:
+                    self._ack(partner, mavlink.MAV_MISSION_ERROR, mission_type)
+                elif not upload.received:  # "looks like our MISSION_REQUEST was lost"
+                    self._request(upload, now_s)
+                else:
+                    self._say(b"WPM: REJ. CMD: Busy")
+                    self._ack(partner, mavlink.MAV_MISSION_ERROR, mission_type)
+                return
+            if partner != upload.partner:  # ArduPilot: only the uploader may restart
+                self._ack(partner, mavlink.MAV_MISSION_DENIED, mission_type)
+                return
+            self.upload = None  # the same partner starts over (free_upload_resources)
         capacity = self.flavour.capacity.get(mission_type)
         if capacity is None:
             self._ack(partner, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)
@@ -203,39 +246,54 @@ class MissionServer:
             self._ack(partner, mavlink.MAV_MISSION_NO_SPACE, mission_type)
             return
         if count == 0:  # the spec: an empty upload clears
-            self.upload = None
             self._clear(mission_type)
             self._ack(partner, mavlink.MAV_MISSION_ACCEPTED, mission_type)
             return
         if not self.flavour.atomic_upload:  # MissionItemProtocol::truncate on MISSION_COUNT
             del self._stores[mission_type][count:]
-        self.upload = _Upload(mission_type, count, partner, [], now_s)
+        self.upload = _Upload(mission_type, count, partner, [], now_s, now_s)
         self._request(self.upload, now_s)
 
     def _on_item(self, item: Item, partner: tuple[int, int], now_s: float) -> None:
         upload = self.upload
+        px4 = self.flavour.atomic_upload
         if upload is None or upload.partner != partner:
             last = self._last_completed
-            if last is not None and last.partner == partner and item.seq == last.count - 1:
-                # our final ACK was lost and the sender repeats its last item
+            if upload is not None and not px4:
+                self._ack(partner, mavlink.MAV_MISSION_DENIED, item.mission_type)
+            elif upload is not None:
+                self._say(b"REJ. MIS ITEM: partner id mismatch")
+            elif px4 and last is not None and last.partner == partner \
+                    and item.seq == last.count - 1:
+                # PX4: our final ACK was lost and the sender repeats its last item
                 self._ack(partner, mavlink.MAV_MISSION_ACCEPTED, last.mission_type)
+            else:
+                # ArduPilot (GCS_MAVLINK::handle_mission_item, not receiving): ERROR, even
+                # for a repeat of the last item of an upload it completed.
+                if px4:
+                    self._say(b"IGN MISSION_ITEM: No transfer")
+                self._ack(partner, mavlink.MAV_MISSION_ERROR, item.mission_type)
             return
         expected = len(upload.received)
-        if item.seq < expected and self.flavour.atomic_upload:
-            # PX4 ignores a repeat of an item it holds (mavlink_mission.cpp "seq duplicated");
-            # its retry timer re-requests whatever is still missing.
+        if px4:
+            upload.last_receive_s = now_s
+            if item.seq != expected:
+                return  # PX4 ignores an item it did not ask for; its retry timer re-asks
+        elif item.seq != expected:  # ArduPilot NACKs any other seq, but keeps the session
+            self._ack(partner, mavlink.MAV_MISSION_INVALID_SEQUENCE, upload.mission_type)
             return
-        result = self._check(item, upload.mission_type, expected)
+        result = self._check(item, upload.mission_type)
         if result != mavlink.MAV_MISSION_ACCEPTED:
+            # Both end the transfer on a bad item; PX4's stored plan is unchanged, ArduPilot
+            # keeps what it wrote so far.
             self._ack(partner, result, upload.mission_type)
-            if self.flavour.atomic_upload:  # PX4: an error ends the transfer, the plan is unchanged
-                self.upload = None
+            self.upload = None
             return
         if self.alter_next_upload_z_m is not None:  # the fault: store a z other than the one sent
             item = replace(item, z=item.z + self.alter_next_upload_z_m)
         upload.received.append(item)
-        upload.retries = 0
-        if not self.flavour.atomic_upload:
+        upload.last_receive_s = now_s
+        if not px4:
             self._write(item)
             self._changed("item", item.seq, upload.mission_type)
         if self.stall_after_items is not None and len(upload.received) >= self.stall_after_items:
@@ -244,7 +302,7 @@ class MissionServer:
         if len(upload.received) < upload.count:
             self._request(upload, now_s)
             return
-        if self.flavour.atomic_upload:
+        if px4:
             self._stores[upload.mission_type] = list(upload.received)
         self.upload = None
         self._last_completed = upload
@@ -256,9 +314,15 @@ class MissionServer:
         self._ack(partner, mavlink.MAV_MISSION_ACCEPTED, upload.mission_type)
         self._changed("complete", upload.count, upload.mission_type)
 
-    def _check(self, item: Item, mission_type: int, expected: int) -> int:
-        if item.seq != expected:  # ArduPilot NACKs any other seq, but keeps the session
-            return mavlink.MAV_MISSION_INVALID_SEQUENCE
+    def _on_ack(self, result: int, partner: tuple[int, int], now_s: float) -> None:
+        """PX4 ends an upload its partner cancels (MISSION_ACK OPERATION_CANCELLED while it
+        receives); ArduPilot takes no MISSION_ACK from a ground station."""
+        upload = self.upload
+        if (self.flavour.atomic_upload and upload is not None and upload.partner == partner
+                and result == mavlink.MAV_MISSION_OPERATION_CANCELLED):
+            self.upload = None
+
+    def _check(self, item: Item, mission_type: int) -> int:
         if item.mission_type != mission_type:
             return mavlink.MAV_MISSION_ERROR
         if item.command not in COMMANDS_BY_TYPE[mission_type]:
@@ -282,8 +346,11 @@ class MissionServer:
             store.append(item)
 
     def _on_request_list(self, mission_type: int, partner: tuple[int, int]) -> None:
-        if self.upload is not None and self.upload.mission_type == mission_type:
-            self._ack(partner, mavlink.MAV_MISSION_DENIED, mission_type)
+        if self._busy(mission_type):
+            if self.flavour.atomic_upload:  # PX4 ignores it, and says so
+                self._say(b"Mission download request ignored, already active")
+            else:
+                self._ack(partner, mavlink.MAV_MISSION_DENIED, mission_type)
             return
         if mission_type not in self._stores:
             self._ack(partner, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)
@@ -292,6 +359,12 @@ class MissionServer:
             partner[0], partner[1], len(self.items(mission_type)), mission_type))
 
     def _on_request(self, seq: int, mission_type: int, partner: tuple[int, int]) -> None:
+        if self._busy(mission_type):
+            if self.flavour.atomic_upload:
+                self._say(b"WPM: REJ. CMD: Busy")
+            else:
+                self._ack(partner, mavlink.MAV_MISSION_DENIED, mission_type)
+            return
         if mission_type not in self._stores:
             self._ack(partner, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)
             return
@@ -305,6 +378,12 @@ class MissionServer:
             i.param1, i.param2, i.param3, i.param4, i.x, i.y, i.z, i.mission_type))
 
     def _on_clear(self, mission_type: int, partner: tuple[int, int]) -> None:
+        if self._busy(mission_type):
+            if self.flavour.atomic_upload:  # PX4 ignores it, and says so
+                self._say(b"WPM: IGN CLEAR CMD: Busy")
+            else:  # MissionItemProtocol::handle_mission_clear_all
+                self._ack(partner, mavlink.MAV_MISSION_ERROR, mission_type)
+            return
         if mission_type not in self._stores:
             self._ack(partner, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)
             return
@@ -351,6 +430,9 @@ class MissionServer:
         upload.last_request_s = now_s
         self.emit(self.mav.mission_request_int_encode(
             upload.partner[0], upload.partner[1], len(upload.received), upload.mission_type))
+
+    def _say(self, text: bytes) -> None:
+        self.emit(self.mav.statustext_encode(mavlink.MAV_SEVERITY_WARNING, text))
 
     def _ack(self, partner: tuple[int, int], result: int, mission_type: int) -> None:
         self.emit(self.mav.mission_ack_encode(partner[0], partner[1], result, mission_type))

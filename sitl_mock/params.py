@@ -93,8 +93,10 @@ PX4_PARAMS: tuple[tuple[str, float, int], ...] = tuple(sorted((
     ("MPC_LAND_ALT2", 5.0, REAL32),      # m: ... to MPC_LAND_SPEED below this
     ("MPC_LAND_SPEED", 0.7, REAL32),
     ("MPC_TILTMAX_AIR", 45.0, REAL32),   # deg
+    ("MPC_TKO_RAMP_T", 3.0, REAL32),     # s, the take-off climb ramps up over this
     ("MPC_TKO_SPEED", 1.5, REAL32),      # m/s take-off climb
     ("MPC_XY_CRUISE", 5.0, REAL32),
+    ("MPC_XY_TRAJ_P", 0.5, REAL32),      # share of MPC_ACC_HOR used in corners
     ("MPC_XY_VEL_MAX", 12.0, REAL32),
     ("MPC_Z_VEL_MAX_DN", 1.5, REAL32),
     ("MPC_Z_VEL_MAX_UP", 3.0, REAL32),

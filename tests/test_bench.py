@@ -12,6 +12,9 @@ import numpy as np
 import pytest
 
 from ecoflight_companion import maps
+from ecoflight_companion.energy import energy_model
+from ecoflight_companion.flight_model import mission_flight
+from ecoflight_companion.vehicle_limits import profile_limits
 from ecoflight_companion.bench import RUN_FILE, TRIALS_FILE, main, read_trials
 from ecoflight_companion.benchtrial import (
     RunConfig,
@@ -79,19 +82,17 @@ def test_every_path_judged_and_legal(reference):
                 assert entry["cruise_speed_mps"] == 3.0
 
 
-def test_ecoflight_never_above_an_obstacle_aware_baseline_in_lattice_energy(reference):
+def test_rotorcraft_energy_is_the_flight_model_of_the_waypoints(reference):
+    model = energy_model("rotorcraft")
+    limits = profile_limits(model.profile)
     records, _ = read_trials(reference / TRIALS_FILE)
-    compared = 0
-    for record in records:
-        if record["speed"] == "auto":
-            continue  # each algorithm picks its own speed: different edge costs
-        eco = record["results"]["ecoflight"]["lattice_energy_j"]
-        for algorithm, entry in record["results"].items():
-            if entry["bound"] or algorithm == "ecoflight":
-                continue
-            assert eco <= entry["lattice_energy_j"] * (1 + 1e-9), (algorithm, record["trial"])
-            compared += 1
-    assert compared == (TINY_COUNT // 2) * 3
+    for record in (r for r in records if r["model"] == "rotorcraft"):
+        for entry in record["results"].values():
+            flight = mission_flight(np.asarray(entry["waypoints_m"]), entry["cruise_speed_mps"],
+                                    limits, model)
+            # the waypoints are stored rounded to the millimetre
+            assert entry["energy_j"] == pytest.approx(flight.energy_j, rel=1e-4)
+            assert entry["duration_s"] == pytest.approx(flight.duration_s, rel=1e-4)
 
 
 def test_interrupted_then_resumed_equals_uninterrupted(reference, tmp_path):

@@ -439,7 +439,8 @@ def test_bundled_city_waypoints_are_spaced_not_collinear_and_stable_in_speed(cit
                 return MODEL.path_energy_j(points, speed)
 
             old = simplify(result.cells, problem.occ, energy_j, problem.to_metres)
-            ratios.append(result.energy_j / energy_j(problem.to_metres(result.cells[old])))
+            # like with like: result.energy_j is the flight model's (issue 14), this the sum
+            ratios.append(energy_j(w) / energy_j(problem.to_metres(result.cells[old])))
             assert ratios[-1] <= 1.06, (goal, speed)
         assert max(counts) <= 2 * min(counts), (goal, counts)
     assert np.mean(ratios) <= 1.01
@@ -451,3 +452,92 @@ def test_a_corner_chord_is_the_line_radius_before_to_radius_after():
     assert COLLINEAR_DEG > 0
     assert is_collinear((0, 0, 0), (10, 0.05, 0), (20, 0, 0))
     assert not is_collinear((0, 0, 0), (10, 1.0, 0), (20, 0, 0))
+
+
+# ----------------------------------------------------------------- flown tracks (issue 15)
+
+
+def least_height_over_roofs(a, b, boxes, margin, step_m=0.1):
+    """The least height above a column's top of the segment a-b where it is within
+    `margin` horizontally of that column's footprint (inf if never), sampled every
+    `step_m` along it."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    count = max(2, int(np.ceil(np.linalg.norm(b - a) / step_m)) + 1)
+    points = a + np.linspace(0.0, 1.0, count)[:, None] * (b - a)
+    lo, hi = points.min(axis=0) - margin, points.max(axis=0) + margin
+    near = boxes[(boxes[:, 1] >= lo[0]) & (boxes[:, 0] <= hi[0])
+                 & (boxes[:, 3] >= lo[1]) & (boxes[:, 2] <= hi[1])]
+    least = np.inf
+    for p in points:
+        within = _to_squares(p[0], p[1], near) < margin
+        if within.any():
+            least = min(least, float(p[2] - near[within, 4].max()))
+    return least
+
+
+def track_distances(track_m, boxes, margin, clearance):
+    """How close a flown track (float [N, 3] ENU metres, linearly interpolated between
+    samples) came to the buildings: (least horizontal distance to a footprint from a
+    part lower than its top + clearance, least height over a top within the margin)."""
+    track = np.asarray(track_m, float)
+    tall = boxes[boxes[:, 4] > 0]
+    pairs = [(a, b) for a, b in zip(track[:-1], track[1:])]
+    return (min(least_gap(a, b, tall, margin, clearance) for a, b in pairs),
+            min(least_height_over_roofs(a, b, tall, margin) for a, b in pairs))
+
+
+def enu_track(city, rows, home_alt_rel_ground_m=0.0):
+    """(lat, lon, alt_rel) rows of a flown track as the map's ENU metres: pymap3d for x, y
+    (not the product's conversion), z = the ground under home + alt_rel."""
+    import pymap3d
+
+    lat, lon, rel = (np.asarray(v, float) for v in zip(*rows))
+    x, y, _ = pymap3d.geodetic2enu(lat, lon, city.origin[2], *city.origin)
+    return np.column_stack([x, y, home_alt_rel_ground_m + rel])
+
+
+def test_the_track_judge_finds_a_pass_beside_and_over_a_column():
+    heights = np.zeros((10, 10), np.float32)
+    heights[4, 4] = 10.0  # one column on [4, 5] x [4, 5], 10 m tall
+    boxes = columns(maps.ObstacleMap(heights, 1.0, ceiling_agl=30.0))
+    beside = [(0, 6.5, 3), (4.5, 6.5, 3), (9, 6.5, 3)]  # 1.5 m north of it, low
+    assert track_distances(beside, boxes, 2.0, 2.0) == pytest.approx((1.5, 3 - 10.0))
+    over = [(0, 4.5, 11.5), (9, 4.5, 11.5)]  # straight over it, 1.5 m above its top
+    gap, height = track_distances(over, boxes, 1.0, 2.0)
+    assert gap == 0.0 and height == pytest.approx(1.5)
+    high = [(0, 4.5, 12.5), (9, 4.5, 12.5)]
+    assert track_distances(high, boxes, 1.0, 2.0) == (np.inf, pytest.approx(2.5))
+
+
+#: The bundled city's flight that tests/sitl flies on ArduCopter SITL too: its first leg
+#: climbs past a building 1.2 m from it (the margin is 1 m).
+FLOWN_GOAL_M = (300.0, 300.0, 30.0)
+FLOWN_HOME_M = (4.5, 4.5)
+
+
+def test_the_mocks_flown_track_keeps_the_margin_and_clearance(city, city_boxes, tmp_path):
+    """The mock flies its own kinematics (corners cut within the acceptance radius,
+    speed changes): its true track, sampled every 0.5 simulated seconds and at each item
+    reached, keeps 1 m beside and 2 m over every building."""
+    import json
+
+    import pymap3d
+
+    from ecoflight_companion import pipeline
+    from sitl_mock import MockAutopilot, free_udp_port
+
+    home = pymap3d.enu2geodetic(*FLOWN_HOME_M, 0.0, *city.origin)
+    track_path = tmp_path / "track.jsonl"
+    with MockAutopilot(("127.0.0.1", free_udp_port()), flavour="ardupilot", speedup=20.0,
+                       home=tuple(map(float, home)), track_path=track_path) as mock:
+        result = pipeline.run(pipeline.UploadRequest(
+            map_path=CITY, goal_m=FLOWN_GOAL_M, url=mock.mavsdk_url, profile_path=
+            "arducopter-sitl", out=tmp_path / "m.plan", start_mission=True, timeout_s=10.0))
+    assert result.verified and result.flight is not None
+    rows = [json.loads(line) for line in track_path.read_text().splitlines()]
+    flown = [(r["lat_deg"], r["lon_deg"], r["alt_rel_m"]) for r in rows]
+    assert len(flown) > 50
+    gap, height = track_distances(enu_track(city, flown), city_boxes, 1.0, 2.0)
+    print(f"mock track: {len(flown)} samples, least horizontal distance {gap:.2f} m "
+          f"(margin 1 m), least height over a roof within it {height:.2f} m (clearance 2 m)")
+    assert gap >= 1.0 and height >= 2.0, (gap, height)

@@ -6,13 +6,16 @@ flight long enough to interrupt.
 """
 
 import asyncio
+import contextlib
 import dataclasses
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -24,7 +27,7 @@ import pytest
 from ecoflight_companion import daemon, link, maps, pipeline
 from ecoflight_companion.daemon_api import OPENAPI, BadRequest, make_app, parse_goal
 from ecoflight_companion.daemon_state import StateDir, write_json_atomic
-from ecoflight_companion.energy import default_profile
+from ecoflight_companion.energy import default_profile, shipped_profile_path
 from ecoflight_companion.errors import InputError
 from ecoflight_companion.mission import MissionItem
 from ecoflight_companion.missionfiles import parse_plan
@@ -48,14 +51,17 @@ def _free_tcp_port() -> int:
         return probe.getsockname()[1]
 
 
-def _city(path: Path, nx: int = 60) -> Path:
-    """120 x 120 m, 2 m cells; a 30 m wall between home and goal, with a gap to the north."""
+def _city(path: Path, nx: int = 60, origin_alt_m: float | None = None) -> Path:
+    """120 x 120 m, 2 m cells; a 30 m wall between home and goal, with gaps to the south
+    and north. The origin's altitude is the mock's home's unless `origin_alt_m` says
+    otherwise (an OSM import's is 0 m: missions never use it)."""
     heights = np.zeros((60, nx), np.float32)
     heights[5:50, 25:35] = 30.0
     lat, lon, alt = pymap3d.enu2geodetic(-HOME_LOCAL_M[0], -HOME_LOCAL_M[1], 0.0, *DEFAULT_HOME)
     city = maps.ObstacleMap(heights=heights, resolution=2.0, ground=None,
                             vertical_resolution=2.0, ceiling_agl=40.0,
-                            origin=(float(lat), float(lon), float(alt)))
+                            origin=(float(lat), float(lon),
+                                    float(alt if origin_alt_m is None else origin_alt_m)))
     maps.save(city, path)
     return path
 
@@ -143,6 +149,9 @@ def test_goal_bodies_are_parsed_strictly():
                       "end": "rtl", "start_mission": True})
     assert (geo.goal_geodetic, geo.speed, geo.end, geo.start_mission) == (
         (47.1, 8.5, 20.0), 7.0, "rtl", True)
+    assert (geo.clearance_m, geo.margin_m) == (None, None)  # the daemon's --clearance, --margin
+    keep = parse_goal({"goal": [1, 2, 3], "clearance": 3, "margin": 0.5})
+    assert (keep.clearance_m, keep.margin_m) == (3.0, 0.5)
     bad = {
         "unknown key 'path'": {"goal": [1, 2, 3], "path": "/etc/passwd"},
         "'goal' is missing": {"speed": 5},
@@ -152,6 +161,9 @@ def test_goal_bodies_are_parsed_strictly():
         "speed 0": {"goal": [1, 2, 3], "speed": 0},
         "end 'hover'": {"goal": [1, 2, 3], "end": "hover"},
         "start_mission 1": {"goal": [1, 2, 3], "start_mission": 1},
+        "margin -1 must be a number of metres from 0 to 50": {"goal": [1, 2, 3], "margin": -1},
+        "clearance 'x' must be": {"goal": [1, 2, 3], "clearance": "x"},
+        "clearance 100000.0 must be": {"goal": [1, 2, 3], "clearance": 1e5},
         "JSON object": [1, 2, 3],
     }
     for fragment, body in bad.items():
@@ -197,6 +209,10 @@ def test_bad_options_are_one_sentence_and_exit_2(tmp_path, capsys):
          "cannot be read"),
         (["--map", str(tmp_path / "notamap.npz"), "--state-dir", str(tmp_path / "s")],
          "notamap.npz"),
+        (["--map", str(tmp_path / "city.npz"), "--state-dir", str(tmp_path / "s"),
+          "--margin", "70"], "--margin takes metres from 0 to 50, got 70."),
+        (["--map", str(tmp_path / "city.npz"), "--state-dir", str(tmp_path / "s"),
+          "--clearance", "40"], "--clearance takes metres from 0 to below 40, got 40."),
         (["--map", str(tmp_path / "city.npz"), "--wind", "3"],
          "--wind takes 2 comma-separated numbers"),
     ]
@@ -248,6 +264,8 @@ def test_bad_goals_are_4xx_sentences_and_send_nothing(flight):
         (dict(json={"goal": OFF_MAP_M}), 422, None),
         (dict(json={"goal": GOAL_M, "pad": "x" * 20000}), 413, "larger than"),
         (dict(json={"goal": GOAL_M, "file": "/etc/passwd"}), 400, "unknown key 'file'"),
+        (dict(json={"goal": GOAL_M, "clearance": 45}), 400,
+         "clearance takes metres from 0 to below 40, got 45."),  # the map's ceiling: 40 m
     ]
     for kwargs, code, fragment in cases:
         status, body = running.post("/v1/goals", **kwargs)
@@ -452,26 +470,147 @@ def test_sighup_reloads_the_map_and_refuses_a_bad_one_keeping_the_old(idle):
     assert reloaded["map"]["loaded_utc"] > before["loaded_utc"]
 
 
-@pytest.mark.slow
-def test_when_the_rest_no_longer_fits_the_battery_and_no_replan_does_it_commands_rtl(tmp_path):
-    _city(tmp_path / "city.npz")
+# ---------------------------------------------------------------- low battery, on the mock
+
+SMALL_WH = 5.0  # the mock's battery and the daemon's profile: a flight here draws ~8 kJ
+MALFORMED_ID = "m000001"
+
+
+def _away_from_home(mock, metres: float):
+    """A status predicate: the vehicle is in the air, `metres` or more from home."""
+    def predicate(status: dict) -> bool:
+        position = status["vehicle"]["position"]
+        return (status["vehicle"].get("landed") is False and position is not None
+                and np.hypot(*np.subtract(position["local_m"][:2], HOME_LOCAL_M)) >= metres)
+    return predicate
+
+
+@contextlib.contextmanager
+def _battery_at(mock, charge_fraction: float):
+    """Hold the mock's battery at `charge_fraction` of full (as a failing cell reads),
+    not draining, while the body runs: what the daemon decides is then not a race with
+    the battery it measures."""
+    stop = threading.Event()
+
+    def hold() -> None:
+        while not stop.is_set():
+            mock.vehicle.energy_used_j = mock.vehicle.capacity_j * (1.0 - charge_fraction)
+            stop.wait(0.01)
+
+    holder = threading.Thread(target=hold, daemon=True)
+    holder.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        holder.join()
+
+
+@pytest.fixture(scope="module")
+def low_battery(tmp_path_factory):
+    """A mock (3x time) with a small battery and a daemon whose profile knows it, returning
+    home on low battery (the default). The map's origin altitude is 0 m, hundreds of
+    metres off the mock's home (488 m AMSL), as an OSM import's is. The state dir holds
+    a mission record whose items are malformed (no 'seq')."""
+    tmp = tmp_path_factory.mktemp("low-battery")
+    _city(tmp / "city.npz", origin_alt_m=0.0)
+    profile = tmp / "small.toml"
+    profile.write_text(re.sub(r"(?m)^battery_capacity_wh = .*$",
+                              f"battery_capacity_wh = {SMALL_WH}",
+                              shipped_profile_path("iris").read_text()))
+    state = StateDir(tmp / "state")
+    write_json_atomic(state.missions_dir / f"{MALFORMED_ID}.json", {
+        "id": MALFORMED_ID, "goal_id": "g000001", "flavour": "px4",
+        "home": list(DEFAULT_HOME), "goal_m": GOAL_M, "start_m": [20.0, 20.0, 3.0],
+        "waypoints_m": [], "items": [{"frame": 6, "command": 16}], "summary": {}, "plan": {},
+        "status": "verified"})
     port = free_udp_port()
-    # The mock's battery holds about 1.4 times what the flight draws (4.5 kJ), and the
-    # daemon keeps half of its capacity in reserve: past ~70 % of the flight the rest
-    # no longer fits, and from there no replan does either.
-    small = dataclasses.replace(default_profile(), battery_capacity_wh=1.75)
-    with MockAutopilot(("127.0.0.1", port), speedup=5.0, profile=small) as mock:
-        running = Daemon(tmp_path, f"udpin://127.0.0.1:{port}", "--reserve", "50",
-                         "--on-low-battery", "rtl")
-        try:
-            running.wait_for(_link_up, "the link to come up")
-            code, body = running.post("/v1/goals", json={"goal": GOAL_M, "start_mission": True})
-            assert code == 200 and body["started"], body
-            status = running.wait_for(lambda s: any("RTL commanded" in a for a in s["alerts"]),
-                                      "the low-battery action", timeout_s=60)
-            assert any("no longer fits the battery" in a for a in status["alerts"])
-            assert mock.snapshot().mode == "RTL"
-            assert mock.mission_items()  # the refused replan sent nothing: its mission stays
-            assert status["goals"]["last"]["status"] == "rejected"
-        finally:
-            running.stop()
+    mock = MockAutopilot(("127.0.0.1", port), speedup=3.0, battery_wh=SMALL_WH).start()
+    running = Daemon(tmp, f"udpin://127.0.0.1:{port}", "--profile", str(profile),
+                     "--reserve", "20", state_dir=state.root)
+    try:
+        running.wait_for(_link_up, "the link to come up")
+        yield running, mock
+    finally:
+        running.stop()
+        mock.stop()
+
+
+def test_a_stored_mission_with_malformed_items_is_unknown_not_a_reconnect_loop(low_battery):
+    running, _ = low_battery
+    time.sleep(2.0)  # four polls: a failing check would have reconnected by now
+    status = running.get("/v1/status")[1]
+    assert status["link"]["up"] and status["link"]["connects"] == 1, status["link"]
+    assert status["vehicle_mission"] is None  # what the vehicle holds is unknown
+    shown = running.get(f"/v1/missions/{MALFORMED_ID}")[1]
+    assert shown["status"] == "unreadable" and "item 0 has no 'seq'" in shown["error"]
+    log = Path(running.log.name).read_text()
+    assert log.count("malformed mission items") == 1 and "Traceback" not in log, log
+
+
+def test_low_battery_flies_a_planned_return_home_in_auto(low_battery):
+    running, mock = low_battery
+    code, body = running.post("/v1/goals", json={"goal": GOAL_M, "start_mission": True,
+                                                 "margin": 1.5})
+    assert code == 200 and body["started"], body
+    assert body["summary"]["margin_m"] == 1.5  # the goal's, not the daemon's 1 m
+    outbound = body["mission_id"]
+    running.wait_for(_away_from_home(mock, 8.0), "the vehicle on its way")
+    # 3.3 kJ above the 20 % reserve: the rest of the flight (~4.3 kJ as the daemon costs
+    # it) no longer fits, the way home (2.0-2.6 kJ, most of it the landing) does.
+    with _battery_at(mock, 0.20 + 3300.0 / (SMALL_WH * 3600.0)):
+        returning = running.wait_for(
+            lambda s: (s["low_battery"] or {}).get("state") in ("returning", "returned", "rtl"),
+            "the planned return", timeout_s=30)
+    low = returning["low_battery"]
+    assert low["state"] != "rtl", (returning["alerts"], mock.texts[-8:])
+    assert "no longer fits the battery" in low["reason"]
+    assert 0 < low["energy_j"] < 4500.0
+    back = low["mission_id"]
+    assert back != outbound
+    record = running.get(f"/v1/missions/{back}")[1]
+    assert record["summary"]["energy_j"] == low["energy_j"]
+    assert np.hypot(*np.subtract(record["start_m"][:2], HOME_LOCAL_M)) >= 10.0  # from the air
+    assert record["summary"]["margin_m"] == 1.5  # kept as the flight was planned
+    city = maps.load(running.map_path)
+    # The vehicle holds the return: no take-off, its last item a LAND over home.
+    held = mock.mission_items()
+    assert 22 not in [i.command for i in held] and held[-1].command == 21
+    land = maps.geodetic_to_enu(city, held[-1].x / 1e7, held[-1].y / 1e7, 0.0)
+    assert np.hypot(land[0] - HOME_LOCAL_M[0], land[1] - HOME_LOCAL_M[1]) < 2.0
+    modes = set()
+    deadline = time.monotonic() + 60.0
+    while not (mock.snapshot().landed and not mock.snapshot().armed):
+        assert time.monotonic() < deadline, "the vehicle did not land"
+        modes.add(mock.snapshot().mode)
+        time.sleep(0.05)
+    assert modes <= {"MISSION", "LAND"}, modes  # flown as our mission, never RTL
+    snap = mock.snapshot()
+    x, y, _ = maps.geodetic_to_enu(city, snap.lat_deg, snap.lon_deg, snap.alt_amsl_m)
+    assert np.hypot(x - HOME_LOCAL_M[0], y - HOME_LOCAL_M[1]) < 3.0, (x, y)
+    done = running.wait_for(lambda s: s["low_battery"]["state"] == "returned",
+                            "the daemon to see the return land")
+    assert done["mission"]["id"] == back and done["mission"]["status"] == "completed"
+    assert running.get(f"/v1/missions/{outbound}")[1]["status"] == "superseded"
+
+
+def test_low_battery_with_no_return_that_fits_commands_rtl_and_says_why(low_battery):
+    running, mock = low_battery
+    mock.vehicle.energy_used_j = 0.0  # a fresh battery for a new flight
+    running.wait_for(lambda s: s["battery"]["remaining_pct"] == 100.0, "the fresh battery")
+    code, body = running.post("/v1/goals", json={"goal": GOAL_M, "start_mission": True})
+    assert code == 200 and body["started"], body
+    outbound = [MissionItem(**dataclasses.asdict(i)) for i in mock.mission_items()]
+    running.wait_for(_away_from_home(mock, 10.0), "the vehicle on its way")
+    with _battery_at(mock, 0.21):  # 1 % above the reserve: not even the way home fits
+        status = running.wait_for(lambda s: (s["low_battery"] or {}).get("state") == "rtl",
+                                  "the RTL", timeout_s=30)
+    reason = status["low_battery"]["reason"]
+    assert reason.startswith("no planned return home: The flight needs"), reason
+    assert reason.endswith("RTL commanded.") and reason in status["alerts"]
+    assert mock.snapshot().mode == "RTL"
+    # The return that did not fit was never uploaded: the vehicle's mission is the outbound.
+    held = [MissionItem(**dataclasses.asdict(i)) for i in mock.mission_items()]
+    assert link.compare_missions(outbound, held, "px4") == []
+    assert status["goals"]["last"]["status"] == "rejected"
+    assert status["goals"]["last"]["request"]["goal"] == "home"

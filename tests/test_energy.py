@@ -89,7 +89,7 @@ def test_load_profile_reads_a_real_file(tmp_path):
         ({"replace": {"mass_kg": "nan"}}, ["'mass_kg' = nan", "not a finite number"]),
         ({"replace": {"rotor_count": "3.5"}}, ["'rotor_count' = 3.5", "whole number"]),
         ({"replace": {"electrical_efficiency": "1.2"}}, ["'electrical_efficiency' = 1.2", "(0, 1]"]),
-        ({"replace": {"descent_recovery": "-0.1"}}, ["'descent_recovery' = -0.1", "[0, 1]"]),
+        ({"replace": {"climb_power_factor": "-0.1"}}, ["'climb_power_factor' = -0.1", "(0, 3]"]),
         ({"extra": "wingspan_m = 2.0\n"}, ["unknown field 'wingspan_m'", "mass_kg"]),
         ({"replace": {"max_speed_mps": "0.2"}}, ["'max_speed_mps' = 0.2", "'min_speed_mps'"]),
         ({"replace": {"name": '""'}}, ["'name' = ''", "non-empty string"]),
@@ -445,3 +445,52 @@ def test_model_names_and_bad_inputs(rotor):
     with pytest.raises(InputError, match="resolution_m = -1"):
         rotor.edge_cost_table(-1.0, 1.0, 5.0)
     assert rotor.segment_energy_j((1, 2, 3), (1, 2, 3), 5.0) == 0.0
+
+
+# --------------------------------------------------------------------------- climb and descent
+
+
+def test_climb_power_is_continuous_at_hover_and_a_slow_climb_costs_half_of_w_vz(rotor):
+    p = rotor.profile
+    weight, k = p.mass_kg * G_MPS2, p.induced_power_factor
+    v0 = math.sqrt(weight / (2 * p.air_density_kg_m3 * p.rotor_count * math.pi
+                             * p.rotor_radius_m**2))
+    hover = rotor.mechanical_power_w(0.0, 0.0)
+    for tiny in (1e-6, -1e-6):
+        assert float(rotor.mechanical_power_w(0.0, tiny)) == pytest.approx(float(hover),
+                                                                            rel=1e-6)
+    # Axial climb by hand (momentum theory): T (v_z + v_i), v_i = -v_z/2 + sqrt(v_z^2/4 + v0^2).
+    vz = 0.5
+    inflow = -vz / 2 + math.sqrt(vz**2 / 4 + v0**2)
+    extra = float(rotor.mechanical_power_w(0.0, vz) - hover)
+    assert extra == pytest.approx(weight * vz + (1 + k) * weight * (inflow - v0), rel=1e-9)
+    # A slow climb costs about half of W v_z, far from the W v_z of the old model ...
+    assert 0.4 * weight * vz < extra < 0.6 * weight * vz
+    # ... and a fast forward climb tends to W v_z (little induced change left).
+    fast = float(rotor.mechanical_power_w(15.0, vz) - rotor.mechanical_power_w(15.0, 0.0))
+    assert 0.9 * weight * vz < fast <= 1.0 * weight * vz
+
+
+def test_slow_descent_follows_the_vortex_ring_fit_and_saves_little(rotor):
+    p = rotor.profile
+    weight = p.mass_kg * G_MPS2
+    v0 = rotor.hover_induced_velocity_mps
+    hover = float(rotor.mechanical_power_w(0.0, 0.0))
+    # Leishman's curve at v_z = -v0 (x = -1), divided by kappa = 1.15.
+    ring = (1.15 + 1.125 - 1.372 + 1.718 - 0.655) / 1.15
+    extra = float(rotor.mechanical_power_w(0.0, -v0)) - hover
+    assert extra == pytest.approx(weight * (-v0 + v0 * (ring - 1)), rel=1e-9)
+    # Momentum theory alone would save weight * v0 * 0.38 there; the ring state saves less.
+    momentum = weight * (-v0 + (-(-v0) / 2 + math.sqrt(v0**2 / 4 + v0**2)) - v0)
+    assert momentum < extra < 0
+    # With forward speed above v0 the ring state is gone: Glauert's relation holds.
+    speed, vz = 2.0 * v0, -1.0
+    inflow = float(rotor.induced_velocity_mps(np.array(speed), np.array(vz)))
+    assert inflow * math.hypot(speed, vz + inflow) == pytest.approx(v0**2, rel=1e-9)
+
+
+def test_the_climb_factor_scales_only_the_vertical_power(rotor):
+    doubled = RotorcraftModel(dataclasses.replace(rotor.profile, climb_power_factor=2.0))
+    assert doubled.power_w(8.0, 0.0) == pytest.approx(rotor.power_w(8.0, 0.0))
+    base = rotor.power_w(8.0, 0.0)
+    assert doubled.power_w(8.0, 2.0) - base == pytest.approx(2 * (rotor.power_w(8.0, 2.0) - base))

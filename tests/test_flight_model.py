@@ -6,6 +6,7 @@ module: a check that shares the code it checks proves nothing. How close the
 model comes to real autopilots is measured by benchmarks/sitl_flights.py.
 """
 
+import dataclasses
 import math
 
 import pytest
@@ -30,12 +31,14 @@ LIMITS = ardupilot_limits(COPTER_PARAMS, SITL)
 
 
 def test_ardupilot_limits_come_from_its_parameters_in_its_units():
-    # Lean limit by hand: T sin(30) = drag, T cos(30) = weight.
-    drag_area = SITL.drag_coefficient * SITL.frontal_area_m2
-    lean = math.sqrt(2 * SITL.mass_kg * G_MPS2 * math.tan(math.radians(30))
-                     / (SITL.air_density_kg_m3 * drag_area))
-    assert LIMITS.max_speed_mps == pytest.approx(lean) and 10.0 < lean < 10.6
-    assert LIMITS.speed_limited_by == "ANGLE_MAX 30 deg (lean limit)"
+    # Lean limit by hand: T sin(30) = drag, T cos(30) = weight (SITL's frame drag area).
+    draggy = dataclasses.replace(SITL, frontal_area_m2=0.26, max_speed_mps=12.0)
+    lean = math.sqrt(2 * draggy.mass_kg * G_MPS2 * math.tan(math.radians(30))
+                     / (draggy.air_density_kg_m3 * draggy.drag_coefficient * 0.26))
+    leaning = ardupilot_limits(COPTER_PARAMS, draggy)
+    assert leaning.max_speed_mps == pytest.approx(lean) and 10.0 < lean < 10.6
+    assert leaning.speed_limited_by == "ANGLE_MAX 30 deg (lean limit)"
+    assert LIMITS.autopilot == "ardupilot"
     assert (LIMITS.max_climb_mps, LIMITS.max_descent_mps) == (2.5, 1.5)
     assert (LIMITS.accel_mps2, LIMITS.jerk_mps3, LIMITS.acceptance_radius_m) == (2.5, 1.0, 2.0)
     # LAND_SPEED_HIGH 0 means "at WPNAV_SPEED_DN" above LAND_ALT_LOW.
@@ -136,3 +139,44 @@ def test_px4_slows_its_landing_between_its_two_landing_heights():
     # From 10 m to 5 m the speed falls linearly in height from 1.5 to 0.7 m/s:
     # t = ln(1.5 / 0.7) / ((1.5 - 0.7) / 5 m); then 5 m at 0.7 m/s.
     assert landing == pytest.approx([math.log(1.5 / 0.7) / (0.8 / 5.0), 5.0 / 0.7])
+
+
+PX4_PARAMS = {"MPC_XY_VEL_MAX": 12.0, "MPC_ACC_HOR": 3.0, "MPC_JERK_AUTO": 4.0,
+              "NAV_ACC_RAD": 2.0, "MPC_XY_TRAJ_P": 0.5, "MPC_TKO_SPEED": 1.5,
+              "MPC_TKO_RAMP_T": 3.0, "MPC_LAND_ALT1": 10.0, "MPC_Z_V_AUTO_UP": 3.0}
+
+
+def test_px4_brakes_on_its_own_curve_and_stops_within_the_acceptance_radius():
+    sih = load_profile("px4-sih")
+    limits = px4_limits(PX4_PARAMS, sih)
+    flight = mission_flight([(0, 0, 20), (200, 0, 20)], 8.0, limits,
+                            energy_model("rotorcraft", sih))
+    # Up: 8 / 3 + 3 / 4 s at 4 m/s mean. Down on v^2 + b v = 2 a x (b = 4 a^2 / j = 9)
+    # to the speed 2 m before the point, v_r^2 + 9 v_r = 12, then 2 m at v_r / 2.
+    up_s, up_m = 8 / 3 + 3 / 4, 4 * (8 / 3 + 3 / 4)
+    v_r = (-9 + math.sqrt(81 + 48)) / 2
+    down_m = (64 - v_r**2 + 9 * (8 - v_r)) / 6
+    down_s = (2 * (8 - v_r) + 9 * math.log(8 / v_r)) / 6
+    cruise_s = (200 - up_m - down_m - 2) / 8
+    assert _legs_s(flight) == pytest.approx(up_s + cruise_s + down_s + 4 / v_r)
+    # ArduCopter's symmetric S-curve with the same limits stops sooner.
+    scurve = dataclasses.replace(limits, autopilot="ardupilot")
+    assert _legs_s(mission_flight([(0, 0, 20), (200, 0, 20)], 8.0, scurve, MODEL)) < (
+        _legs_s(flight) - 3.0)
+
+
+def test_px4_corners_use_a_share_of_its_acceleration_and_take_off_slowly():
+    sih = load_profile("px4-sih")
+    limits = px4_limits(PX4_PARAMS, sih)
+    model = energy_model("rotorcraft", sih)
+    # A right angle: sqrt(MPC_XY_TRAJ_P * MPC_ACC_HOR * NAV_ACC_RAD * tan(45 deg)).
+    assert limits.corner_accel_scale == 0.5
+    assert corner_speed_mps(math.pi / 2, 0.5 * 3.0, 2.0) == pytest.approx(math.sqrt(3.0))
+    corner = [(0, 0, 20), (100, 0, 20), (100, 100, 20)]
+    full = dataclasses.replace(limits, corner_accel_scale=1.0)
+    assert mission_flight(corner, 8.0, limits, model).duration_s > mission_flight(
+        corner, 8.0, full, model).duration_s
+    # Take-off to 20 m: 10 m at MPC_TKO_SPEED 1.5 m/s (reached over 3 s), then at 3 m/s.
+    flight = mission_flight([(0, 0, 20)], 5.0, limits, model, takeoff_from_z_m=0.0)
+    takeoff_s = sum(p.duration_s for p in flight.phases if p.name == "take-off")
+    assert 10 / 1.5 + 10 / 3.0 < takeoff_s < 10 / 1.5 + 10 / 3.0 + 3.0 + 2.0

@@ -4,6 +4,7 @@ can be killed) against the mock autopilot, ArduPilot flavour (it writes items as
 arrive, so a transfer stopped half-way leaves a mixed mission).
 """
 
+import dataclasses
 import json
 import re
 import signal
@@ -15,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from ecoflight_companion import link
-from ecoflight_companion.upload_intent import pending_intents
+from ecoflight_companion.upload_intent import Intent, intent_path, pending_intents, write_intent
 from sitl_mock import MockAutopilot, free_udp_port
 
 from test_upload import city, held, hold, home_at, previous_mission  # noqa: F401  (a fixture)
@@ -35,7 +36,7 @@ def _start(tmp_path: Path, url: str, out: Path, *extra: str) -> subprocess.Popen
 MID_UPLOAD = re.compile(r"upload ([1-9]\d?)%")  # between the first and the last item
 
 
-def _wait_mid_upload(process: subprocess.Popen, timeout_s: float = 60.0) -> str:
+def wait_mid_upload(process: subprocess.Popen, timeout_s: float = 60.0) -> str:
     deadline = time.monotonic() + timeout_s
     seen = []
     while time.monotonic() < deadline:
@@ -70,7 +71,7 @@ def test_kill_9_mid_upload_is_repaired_by_the_next_start(slow_ardupilot, tmp_pat
     out = tmp_path / "missions"
     out.mkdir()
     first = _start(tmp_path, mock.mavsdk_url, out / "cut.plan")
-    _wait_mid_upload(first)
+    wait_mid_upload(first)
     first.kill()
     first.wait()
     first.stdout.close()
@@ -98,7 +99,7 @@ def test_a_signal_mid_upload_waits_for_the_transfer_and_says_so(slow_ardupilot, 
     out = tmp_path / "missions"
     out.mkdir()
     process = _start(tmp_path, mock.mavsdk_url, out / "signalled.plan")
-    _wait_mid_upload(process)
+    wait_mid_upload(process)
     process.send_signal(sig)
     stdout, stderr = process.communicate(timeout=120)
     assert process.returncode == 130, stderr
@@ -110,3 +111,28 @@ def test_a_signal_mid_upload_waits_for_the_transfer_and_says_so(slow_ardupilot, 
     written = json.loads((out / "signalled.plan").read_text())["mission"]["items"]
     assert len(mock.mission_items()) == len(written) + 1  # ArduPilot's home item 0
     assert not pending_intents(out)
+
+
+def test_another_vehicles_record_is_left_alone_and_its_mission_never_put_here(
+        slow_ardupilot, tmp_path):
+    # Two vehicles, one missions directory: the record of an upload to the other vehicle,
+    # cut short there, must not put that vehicle's previous mission on this one.
+    mock = slow_ardupilot
+    before = held(mock)
+    out = tmp_path / "missions"
+    out.mkdir()
+    theirs = previous_mission("ardupilot")
+    theirs = [dataclasses.replace(item, z=item.z + 7.0) if item.seq else item
+              for item in theirs]
+    record = intent_path(out / "other.plan")
+    write_intent(record, Intent(url="udpin://127.0.0.1:14599", flavour="ardupilot",
+                                new_items=tuple(theirs[:2]), previous_items=tuple(theirs),
+                                new_plan=str(out / "other.plan"),
+                                previous_plan=str(out / "other.backup.plan")))
+    run = _start(tmp_path, mock.mavsdk_url, out / "next.plan", "--dry-run")
+    stdout, stderr = run.communicate(timeout=120)
+    assert run.returncode == 0, stderr
+    warnings = json.loads(stdout)["warnings"]
+    assert any(w.startswith(f"left the record {record}") for w in warnings), warnings
+    assert not link.compare_missions(before, held(mock), "ardupilot")  # untouched
+    assert pending_intents(out) == [record]  # kept for its own vehicle's next start

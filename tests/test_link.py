@@ -132,3 +132,22 @@ def test_ardupilot_streams_position_only_once_asked(mock_factory):
     answered, position = asyncio.run(session())
     assert answered["position"] and answered["battery"]
     assert position[:2] == pytest.approx(mock.snapshot().home[:2], abs=1e-6)
+
+
+def test_a_lost_rate_request_is_sent_again_while_the_wait_lasts(mock_factory):
+    """ArduPilot streams only what it is asked for: with every request of the first
+    seconds lost, the wait for a position asks again (STREAM_REREQUEST_S) and gets one."""
+    mock = mock_factory("ardupilot")
+
+    async def session():
+        async with await link.connect(f"udpin://127.0.0.1:{mock.out[1]}", timeout_s=5) as vehicle:
+            mock.set_faults(loss=1.0)  # the link goes dead before anything was asked for
+            asyncio.get_running_loop().call_later(1.0, lambda: mock.set_faults(loss=0.0))
+            started = time.monotonic()
+            position = await vehicle.position(timeout_s=8)
+            return position, time.monotonic() - started
+
+    position, waited_s = asyncio.run(session())
+    assert position[:2] == pytest.approx(mock.snapshot().home[:2], abs=1e-6)
+    # Not the first window (every datagram of it was dropped), but a later one.
+    assert link.STREAM_REREQUEST_S <= waited_s < 8.0

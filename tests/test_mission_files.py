@@ -12,7 +12,7 @@ from mavsdk.mavsdk import Configuration, Mavsdk
 from mavsdk.plugins.mission_raw import MissionRaw
 from pymavlink import mavwp
 from pymavlink.dialects.v20 import common as mavlink2
-from test_mission import SPEED_MPS, WAYPOINTS, city, home as home  # noqa: F401 (fixture)
+from test_mission import SPEED_MPS, WAYPOINTS, city, home  # noqa: F401, F811 (a fixture)
 
 from ecoflight_companion.errors import MissionError
 from ecoflight_companion.mission import MISSION_ITEM_FIELDS, MissionItem, build_mission, home_item
@@ -43,7 +43,7 @@ def the_map():
 
 
 @pytest.fixture(scope="module")
-def missions(the_map, home):
+def missions(the_map, home):  # noqa: F811 (the imported fixture)
     return {
         (flavour, end): build_mission(WAYPOINTS, the_map, home, SPEED_MPS, flavour=flavour,
                                       end=end, energy_j=5000.0)
@@ -78,7 +78,7 @@ def test_waypoints_round_trip(tmp_path, missions, case):
     assert same_mission(read_waypoints(path, flavour=mission.flavour), mission)
 
 
-def test_plan_is_what_qgroundcontrol_writes(missions, home):
+def test_plan_is_what_qgroundcontrol_writes(missions, home):  # noqa: F811
     for flavour, firmware in (("px4", 12), ("ardupilot", 3)):
         mission = missions[(flavour, "land")]
         plan = json.loads(plan_text(mission))

@@ -50,7 +50,19 @@ def test_json_has_the_plan_result_fields(capsys, city_file):
     assert all(len(c) == 3 for c in result["cells"])
     assert all(len(w) == 3 for w in result["waypoints_m"])
     assert result["waypoints_m"][0] == [2.5, 20.5, 4.5]
-    assert result["energy_wh"] == pytest.approx(result["energy_j"] / 3600)
+    # The paper model's cost is an impulse plus energies: never shown as Wh or battery share.
+    assert result["cost_unit"] == "paper units (N*s + J)"
+    assert result["energy_wh"] is None and result["battery_pct"] is None
+
+
+def test_the_paper_models_score_is_not_printed_as_an_energy(capsys, city_file):
+    code, out, _ = run_main(capsys, "--map", city_file, "--start", "2.5,20.5,4.5",
+                            "--goal", "57.5,20.5,4.5", "--model", "paper", "--speed", "6")
+    assert code == 0
+    assert "paper units (N*s + J)" in out and " Wh =" not in out and "% of the" not in out
+    code, out, _ = run_main(capsys, "--map", city_file, "--start", "2.5,20.5,4.5",
+                            "--goal", "57.5,20.5,4.5", "--model", "paper", "--compare")
+    assert code == 0 and "batt %" not in out and "not an energy" in out
 
 
 def test_compare_json_and_plot(capsys, city_file, tmp_path):

@@ -336,6 +336,104 @@ def test_ardupilot_upload_round_trip_and_abandoned_upload(ardupilot_mock, mavsdk
     assert rows(after) == ardupilot_form(new[:6] + old[6:])
 
 
+class _Ground:
+    """A ground station's side of the wire for MissionServer alone, on a clock the test
+    sets: what it sends in, and what the vehicle answered."""
+
+    def __init__(self, flavour: str):
+        from sitl_mock.flavours import FLAVOURS
+        from sitl_mock.missions import Item, MissionServer
+
+        self.sent: list[tuple[float, object]] = []
+        self.now_s = 0.0
+        vehicle = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        self.gcs = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+        self.server = MissionServer(
+            FLAVOURS[flavour], vehicle, lambda msg: self.sent.append((self.now_s, msg)),
+            lambda: Item(0, 0, 16, 0, 1, 0, 0, 0, 0, 473977420, 85455940, 488.0),
+            lambda: None)
+
+    def send(self, msg) -> None:
+        msg.pack(self.gcs)  # sets the sender's ids, as the wire would
+        self.server.handle(msg, self.now_s)
+
+    def run_until(self, t_s: float, step_s: float = 0.01) -> None:
+        while self.now_s < t_s:
+            self.now_s = round(self.now_s + step_s, 6)
+            self.server.tick(self.now_s)
+
+    def answers(self, kind: str) -> list:
+        return [(t, m) for t, m in self.sent if m.get_type() == kind]
+
+    def item(self, seq: int):
+        return self.gcs.mission_item_int_encode(1, 1, seq, 6, 16, 0, 1, 0, 0, 0, 0,
+                                                473977420 + seq, 85455940, 20.0, 0)
+
+
+@pytest.mark.parametrize("flavour, retry_s, gives_up_s", [("ardupilot", 1.0, 8.0),
+                                                          ("px4", 0.25, 5.0)])
+def test_an_upload_left_unanswered_is_re_requested_and_given_up_on_the_real_timers(
+        flavour, retry_s, gives_up_s):
+    """ArduPilot MissionItemProtocol::update: the item again after 1 s, cancelled 8 s
+    after the last item; PX4 mavlink_mission.cpp: again after 250 ms, given up 5 s after
+    the last mission message, "Operation timeout", no ACK."""
+    ground = _Ground(flavour)
+    ground.send(ground.gcs.mission_count_encode(1, 1, 3, 0))
+    ground.run_until(0.5)
+    ground.send(ground.item(0))  # the last message that keeps it alive
+    ground.run_until(0.5 + gives_up_s + 0.5)
+    requests = [t for t, m in ground.answers("MISSION_REQUEST_INT") if m.seq == 1]
+    gaps = np.diff(requests)
+    assert requests[0] == 0.5 and np.allclose(gaps, retry_s, atol=0.011), gaps
+    assert abs(requests[-1] - (0.5 + gives_up_s)) <= retry_s + 0.02
+    assert ground.server.upload is None
+    acks = [m.type for _, m in ground.answers("MISSION_ACK")]
+    texts = [m.text for _, m in ground.answers("STATUSTEXT")]
+    if flavour == "ardupilot":
+        assert acks == [mavlink.MAV_MISSION_OPERATION_CANCELLED]
+        assert texts == ["Mission upload timeout"]
+    else:
+        assert acks == [] and texts == ["Operation timeout"]
+
+
+@pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
+def test_while_it_receives_a_vehicle_answers_as_its_firmware_does(flavour):
+    ground = _Ground(flavour)
+    ground.send(ground.gcs.mission_count_encode(1, 1, 2, 0))
+    ground.send(ground.item(0))
+    ground.send(ground.gcs.mission_request_list_encode(1, 1, 0))  # a download mid-upload
+    ground.send(ground.item(0))  # a repeat, as after a lost request
+    ground.send(ground.gcs.mission_count_encode(1, 1, 2, 0))  # the sender starts over
+    acks = [m.type for _, m in ground.answers("MISSION_ACK")]
+    if flavour == "ardupilot":
+        # DENIED to the download, INVALID_SEQUENCE to the repeat; the restart is taken.
+        assert acks == [mavlink.MAV_MISSION_DENIED, mavlink.MAV_MISSION_INVALID_SEQUENCE]
+        assert ground.answers("MISSION_REQUEST_INT")[-1][1].seq == 0
+    else:
+        # The download ignored, the repeat ignored, the restart refused: busy.
+        assert acks == [mavlink.MAV_MISSION_ERROR]
+        assert "Mission download request ignored, already active" in [
+            m.text for _, m in ground.answers("STATUSTEXT")]
+        assert ground.server.upload is not None and len(ground.server.upload.received) == 1
+        ground.send(ground.gcs.mission_ack_encode(1, 1, mavlink.MAV_MISSION_OPERATION_CANCELLED, 0))
+        assert ground.server.upload is None  # its partner's cancel ends it
+
+
+@pytest.mark.parametrize("flavour, answer", [("ardupilot", mavlink.MAV_MISSION_ERROR),
+                                             ("px4", mavlink.MAV_MISSION_ACCEPTED)])
+def test_a_last_item_repeated_after_its_ack_was_lost(flavour, answer):
+    """The final ACK lost, the sender repeats the last item: PX4 ACKs again, ArduPilot
+    (not receiving any more) answers ERROR, though the mission is whole on it."""
+    ground = _Ground(flavour)
+    ground.send(ground.gcs.mission_count_encode(1, 1, 2, 0))
+    ground.send(ground.item(0))
+    ground.send(ground.item(1))
+    ground.send(ground.item(1))
+    acks = [m.type for _, m in ground.answers("MISSION_ACK")]
+    assert acks == [mavlink.MAV_MISSION_ACCEPTED, answer]
+    assert [i.x for i in ground.server.nav_items()][1:] == [473977421]
+
+
 # ---- commands and flight ----------------------------------------------------------------
 
 

@@ -266,15 +266,20 @@ def test_twenty_percent_packet_loss_still_verifies(capsys, city, mock_factory, t
 
 def test_start_mission_flies_every_item_for_the_planned_energy(
         capsys, city, mock_factory, tmp_path):
-    mock = mock_factory("px4", home=home_at(city, *HOME_M), speedup=40.0)
+    # The ArduPilot flavour: the mock follows ArduCopter SITL's timing within 10 %
+    # (tests/sitl), while its PX4 flavour takes off and brakes faster than PX4 does.
+    mock = mock_factory("ardupilot", home=home_at(city, *HOME_M), speedup=40.0)
     code, summary, err = upload(capsys, city, mock, "--goal", GOAL, "--start-mission",
-                                "--out", str(tmp_path))
+                                "--profile", "arducopter-sitl", "--out", str(tmp_path))
     assert code == 0, err
-    items = len(mock.mission_items())
-    assert summary["flight"]["items_reached"] == list(range(items))
-    assert sorted(set(mock.reached)) == list(range(items))
+    items = len(mock.mission_items())  # item 0 is ArduPilot's home slot, never flown
+    assert summary["flight"]["items_reached"] == list(range(1, items))
+    assert sorted(set(mock.reached) - {0}) == list(range(1, items))
     used_j = mock.snapshot().energy_used_j
-    assert abs(used_j - summary["energy_j"]) <= 0.15 * summary["energy_j"]
+    # The mock's power model (sitl_mock.power) is its own, matched to SITL's battery within
+    # 13 %; the fitted profile is within 4 % of SITL itself (docs/results/sitl_flights.md),
+    # so two independent models of one quad agree to about a quarter, not better.
+    assert abs(used_j - summary["energy_j"]) <= 0.25 * summary["energy_j"]
     assert abs(summary["flight"]["energy_j"] - used_j) <= 0.05 * used_j
 
 
@@ -303,3 +308,60 @@ def test_a_mission_read_back_altered_exits_6_keeps_the_files_and_puts_the_previo
     assert link.compare_missions(before, read_plan(tmp_path / "v.backup.plan").items, flavour) == []
     assert link.compare_missions(before, held(mock), flavour) == []
     assert mock.faults.alter_upload_z_m is None  # one upload only: the restore was stored as sent
+
+
+# -- clearance and margin (issue 15) ----------------------------------------------
+
+
+@pytest.mark.parametrize("options, words", [
+    (("--margin", "60"), "--margin takes metres from 0 to 40, got 60."),
+    (("--margin", "nan"), "--margin takes metres from 0 to 40, got nan."),
+    (("--clearance", "60"), "--clearance takes metres from 0 to below 60, got 60."),
+    (("--clearance", "-1"), "--clearance takes metres from 0 to below 60, got -1."),
+])
+def test_a_bad_clearance_or_margin_exits_2_before_connecting(capsys, city, px4_mock, options,
+                                                              words):
+    code, summary, err = upload(capsys, city, px4_mock, "--goal", GOAL, *options)
+    assert code == 2 and summary is None and err.strip() == f"error: {words}"
+    assert px4_mock.stats.received == 0
+
+
+def test_clearance_and_margin_reach_the_plan_and_the_start_over_home(
+        capsys, city, mock_factory, tmp_path):
+    from test_clearance import columns, worst_gap
+
+    mock = mock_factory("px4", home=home_at(city, *HOME_M))
+    code, wide, err = upload(capsys, city, mock, "--goal", GOAL, "--dry-run",
+                             "--out", str(tmp_path / "wide.plan"), "--clearance", "5",
+                             "--margin", "4")
+    assert code == 0, err
+    assert (wide["clearance_m"], wide["margin_m"]) == (5.0, 4.0)
+    # The start over home is the lowest layer 5 m over the ground allows (2 m's is 3 m).
+    assert wide["start_m"][2] == 5.0
+    plan_file = read_plan(tmp_path / "wide.plan")
+    city_map = maps.load(city)
+    points = [maps.geodetic_to_enu(city_map, i.x / 1e7, i.y / 1e7, ORIGIN[2] + i.z)
+              for i in plan_file.items if i.command == 16]
+    buildings = columns(city_map)[city_map.heights.ravel() > city_map.ground.ravel()]
+    assert worst_gap(points, buildings, 4.0, 5.0) >= 4.0 - 1e-6
+
+
+def test_a_plan_with_a_corner_it_cannot_cut_clear_exits_3_and_is_not_uploaded(
+        capsys, mock_factory, tmp_path):
+    """Two 3 m streets meeting at a right angle between blocks as high as the ceiling: the
+    autopilot's 2 m corner cut cannot keep 1 m from the walls, and no way over exists."""
+    heights = np.full((60, 60), 45.0, np.float32)
+    heights[10:13, 5:30] = 0.0
+    heights[10:50, 27:30] = 0.0
+    path = tmp_path / "streets.npz"
+    maps.save(maps.ObstacleMap(heights, 1.0, ceiling_agl=45.0, origin=ORIGIN), path)
+    mock = mock_factory("px4", home=home_at(path, 6.5, 11.5))
+    before = previous_mission("px4")
+    hold(mock, before)
+    code, summary, err = upload(capsys, path, mock, "--goal", "28.5,48.5,2.5",
+                                "--out", str(tmp_path / "out"))
+    assert code == 3 and summary is None
+    message = err.strip().splitlines()[-1]
+    assert message.startswith("error: the least-energy path has 1 corner(s) whose cut"), message
+    assert "could not be kept 1 m beside and 2 m over the buildings" in message
+    assert link.compare_missions(before, held(mock), "px4") == []  # nothing was sent

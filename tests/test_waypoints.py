@@ -261,10 +261,11 @@ def test_refine_drops_close_and_collinear_waypoints_only_where_the_rules_allow()
     def to_metres(c):
         return np.column_stack(maps.cell_to_enu(city, *np.asarray(c).T))
 
-    # in the open: a collinear waypoint and one 1 m from its neighbour both go
+    # in the open: a collinear waypoint and one 1 m from its neighbour both go, and so does
+    # the slight corner left, which is redundant (the straight leg is clear and cheaper)
     open_path = np.array([(2, 5, 4), (20, 5, 4), (21, 5, 4), (40, 5, 4), (55, 8, 4)])
     made = refine_waypoints(open_path, occ, rule, energy_j, to_metres, polish=False)
-    assert [tuple(map(int, c)) for c in made.cells] == [(2, 5, 4), (40, 5, 4), (55, 8, 4)]
+    assert [tuple(map(int, c)) for c in made.cells] == [(2, 5, 4), (55, 8, 4)]
     # around the block: the corners that keep it clear stay (dropping one would cut it)
     around = np.array([(2, 15, 4), (25, 10, 4), (35, 10, 4), (57, 15, 4)])
     made = refine_waypoints(around, occ, rule, energy_j, to_metres, polish=False)

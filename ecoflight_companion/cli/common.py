@@ -99,6 +99,46 @@ def check_reserve(value: float, option: str = "--reserve") -> float:
     return check_range(value, option, "a percentage", 0.0, 100.0, high_open=True)
 
 
+#: Largest --margin, metres: a horizontal margin covers the position error (a few metres
+#: of GNSS, 10-20 m in an urban canyon) and the drone's size; 50 m is past any of them,
+#: and the dilation's cost grows with the square of the margin in cells.
+MAX_MARGIN_M = 50.0
+#: The planner's defaults: 2 m over roofs, 1 m beside walls.
+DEFAULT_CLEARANCE_M = 2.0
+DEFAULT_MARGIN_M = 1.0
+
+
+def add_keepout_options(parser: argparse.ArgumentParser) -> None:
+    """--clearance and --margin, the same in every program that plans (check them against
+    the map with `check_keepout`)."""
+    parser.add_argument(
+        "--clearance", type=float, default=DEFAULT_CLEARANCE_M, metavar="M",
+        help="vertical clearance above obstacles in m, from 0 to below the map's ceiling "
+        f"(default {DEFAULT_CLEARANCE_M:g})")
+    parser.add_argument(
+        "--margin", type=float, default=DEFAULT_MARGIN_M, metavar="M",
+        help=f"horizontal safety margin around obstacles in m, from 0 to {MAX_MARGIN_M:g} and "
+        f"at most half the map's narrower side (default {DEFAULT_MARGIN_M:g})")
+
+
+def check_keepout(obstacle_map, clearance_m: float, margin_m: float, *,
+                  names: tuple[str, str] = ("--clearance", "--margin")) -> tuple[float, float]:
+    """A clearance from 0 to below the map's ceiling and a margin from 0 to MAX_MARGIN_M
+    and half the map's narrower side, else InputError naming `names` (the options, or
+    a request's keys).
+
+    Example
+    -------
+    >>> check_keepout(city, 2.0, 60.0)
+    Traceback (most recent call last):
+    InputError: --margin takes metres from 0 to 50, got 60.
+    """
+    check_range(clearance_m, names[0], "metres", 0.0, obstacle_map.ceiling_agl, high_open=True)
+    width_m, depth_m, _ = obstacle_map.extent_m
+    check_range(margin_m, names[1], "metres", 0.0, min(MAX_MARGIN_M, min(width_m, depth_m) / 2.0))
+    return clearance_m, margin_m
+
+
 def check_wind(wind: Sequence[float], profile, option: str = "--wind") -> tuple[float, float]:
     """A wind (east, north) m/s below the profile's top speed, else InputError.
 
@@ -157,7 +197,8 @@ def run(main: Callable[[Sequence[str] | None], int], argv: Sequence[str] | None 
 
 __all__ = ["ArgumentParser", "parse_triple", "parse_floats", "parse_speed", "run",
            "InputError", "shown", "check_range", "check_timeout", "check_reserve",
-           "check_wind", "check_url", "TIMEOUT_RANGE_S"]
+           "check_wind", "check_url", "TIMEOUT_RANGE_S", "MAX_MARGIN_M", "add_keepout_options",
+           "check_keepout", "DEFAULT_CLEARANCE_M", "DEFAULT_MARGIN_M"]
 
 
 #: --profile's help, the same in every program.

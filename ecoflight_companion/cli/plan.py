@@ -23,7 +23,8 @@ from ecoflight_companion import energy, maps
 from ecoflight_companion.cli.common import (
     PROFILE_HELP,
     ArgumentParser,
-    check_range,
+    add_keepout_options,
+    check_keepout,
     check_wind,
     parse_floats,
     parse_speed,
@@ -34,11 +35,6 @@ from ecoflight_companion.errors import InputError, MissionError
 from ecoflight_companion.mission import ENDINGS, FLAVOURS
 from ecoflight_companion.missionfiles import reserve_mission_path, write_mission_file
 from ecoflight_companion.planning import ALGORITHMS, PlanResult, check_speed, plan
-
-#: Largest --margin, metres: a horizontal margin covers the position error (a few metres
-#: of GNSS, 10-20 m in an urban canyon) and the drone's size; 50 m is past any of them,
-#: and the dilation's cost grows with the square of the margin in cells.
-MAX_MARGIN_M = 50.0
 
 EXIT_CODES = """exit status:
   0  planned
@@ -69,12 +65,7 @@ def build_parser() -> ArgumentParser:
     add("--wind", default="0,0", metavar="E,N", help="wind (east, north) in m/s, blowing to")
     add("--speed", default="auto", metavar="auto|M",
         help="cruise speed in m/s, or auto to choose it with the path (default)")
-    add("--clearance", type=float, default=2.0, metavar="M",
-        help="vertical clearance above obstacles in m, from 0 to below the map's ceiling "
-        "(default 2)")
-    add("--margin", type=float, default=1.0, metavar="M",
-        help=f"horizontal safety margin around obstacles in m, from 0 to {MAX_MARGIN_M:g} and "
-        "at most half the map's narrower side (default 1)")
+    add_keepout_options(parser)
     add("--plot", metavar="PNG", help="draw the city (top view, side profile) with the paths")
     add("--json", action="store_true",
         help="print a JSON object (a list with --compare) instead of text")
@@ -119,11 +110,7 @@ def check_options(city: maps.ObstacleMap, profile: energy.DroneProfile, model,
     """The options against the map and the profile, before any planning (InputError)."""
     check_wind(wind, profile)
     check_speed(speed, model)
-    check_range(args.clearance, "--clearance", "metres", 0.0, city.ceiling_agl,
-                high_open=True)
-    width_m, depth_m, _ = city.extent_m
-    check_range(args.margin, "--margin", "metres", 0.0,
-                min(MAX_MARGIN_M, min(width_m, depth_m) / 2.0))
+    check_keepout(city, args.clearance, args.margin)
     if args.out:
         out = Path(args.out)
         if out.suffix in (".plan", ".waypoints"):
@@ -153,26 +140,36 @@ def battery_pct(result: PlanResult, profile: energy.DroneProfile) -> float:
     return 100.0 * result.energy_j / 3600.0 / profile.battery_capacity_wh
 
 
-def report(result: PlanResult, profile: energy.DroneProfile) -> dict:
-    """The JSON object of one plan: every PlanResult field plus Wh and % of battery."""
-    return result.to_dict() | {
-        "energy_wh": result.energy_j / 3600.0,
-        "battery_pct": battery_pct(result, profile),
-    }
+def _is_energy(model: energy.EnergyModel) -> bool:
+    """Whether the model's cost is joules (the paper model's is a score: N*s + J)."""
+    return model.cost_unit == "J"
 
 
-def format_result(result: PlanResult, profile: energy.DroneProfile) -> str:
+def report(result: PlanResult, profile: energy.DroneProfile, model: energy.EnergyModel) -> dict:
+    """The JSON object of one plan: every PlanResult field, the cost's unit, and for an
+    energy model (not the paper's score) Wh and % of battery."""
+    shares = ({"energy_wh": result.energy_j / 3600.0,
+               "battery_pct": battery_pct(result, profile)} if _is_energy(model) else
+              {"energy_wh": None, "battery_pct": None})
+    return result.to_dict() | {"cost_unit": model.cost_unit} | shares
+
+
+def format_result(result: PlanResult, profile: energy.DroneProfile,
+                  model: energy.EnergyModel) -> str:
     """The text report of one plan."""
     bound = "  (a bound: ignores obstacles, never uploadable)" if result.is_bound else ""
     trials = len(result.speed_trials)
     speed_note = f" (chosen with the path, {trials} costed)" if trials > 1 else ""
+    unit = model.cost_unit
+    cost = (f"{result.energy_j:.0f} J = {result.energy_j / 3600:.3f} Wh = "
+            f"{battery_pct(result, profile):.1f} % of the "
+            f"{profile.battery_capacity_wh:g} Wh battery" if _is_energy(model) else
+            f"{result.energy_j:.0f} {unit} (not an energy: no Wh, no battery share)")
     lines = [
         ("algorithm", f"{result.algorithm}{bound}"),
-        ("energy", f"{result.energy_j:.0f} J = {result.energy_j / 3600:.3f} Wh = "
-                   f"{battery_pct(result, profile):.1f} % of the "
-                   f"{profile.battery_capacity_wh:g} Wh battery"),
-        ("  lattice", f"{result.lattice_energy_j:.0f} J along the cells, "
-                      f"{result.energy_before_j:.0f} J flown cell by cell"),
+        ("energy" if _is_energy(model) else "cost", cost),
+        ("  lattice", f"{result.lattice_energy_j:.0f} {unit} along the cells, "
+                      f"{result.energy_before_j:.0f} {unit} flown cell by cell"),
         ("length", f"{result.length_m:.1f} m"),
         ("duration", f"{result.duration_s:.1f} s"),
         ("cruise speed", f"{result.cruise_speed_mps:.2f} m/s{speed_note}"),
@@ -182,18 +179,25 @@ def format_result(result: PlanResult, profile: energy.DroneProfile) -> str:
     return "\n".join(f"{name:<14}{value}" for name, value in lines)
 
 
-def format_table(results: Sequence[PlanResult], profile: energy.DroneProfile) -> str:
-    """One row per algorithm."""
-    head = (f"{'algorithm':<15}{'energy J':>10}{'Wh':>8}{'batt %':>8}{'length m':>10}"
+def format_table(results: Sequence[PlanResult], profile: energy.DroneProfile,
+                 model: energy.EnergyModel) -> str:
+    """One row per algorithm; Wh and battery share only for an energy model."""
+    joules = _is_energy(model)
+    cost_head = f"{'energy J':>10}{'Wh':>8}{'batt %':>8}" if joules else f"{'cost':>10}"
+    head = (f"{'algorithm':<15}{cost_head}{'length m':>10}"
             f"{'time s':>8}{'speed m/s':>10}{'wps':>6}{'plan s':>8}")
     rows = [head, "-" * len(head)]
     for r in results:
         name = r.algorithm + ("*" if r.is_bound else "")
+        cost = (f"{r.energy_j:>10.0f}{r.energy_j / 3600:>8.3f}{battery_pct(r, profile):>8.1f}"
+                if joules else f"{r.energy_j:>10.0f}")
         rows.append(
-            f"{name:<15}{r.energy_j:>10.0f}{r.energy_j / 3600:>8.3f}{battery_pct(r, profile):>8.1f}"
+            f"{name:<15}{cost}"
             f"{r.length_m:>10.1f}{r.duration_s:>8.1f}{r.cruise_speed_mps:>10.2f}"
             f"{r.waypoints_after:>6d}{r.planning_s:>8.3f}"
         )
+    if not joules:
+        rows.append(f"cost in {model.cost_unit}: the paper model's score, not an energy")
     if any(r.is_bound for r in results):
         rows.append("* a bound: ignores obstacles, never uploadable")
     return "\n".join(rows)
@@ -239,15 +243,15 @@ def _main(argv: Sequence[str] | None) -> int:
         plot_paths(city, results, args.plot)
     guessed = [guessed_report(city, r) for r in results]
     if args.json:
-        objects = [report(r, profile) | (g[1] if g else {}) for r, g in zip(results, guessed)]
+        objects = [report(r, profile, model) | (g[1] if g else {}) for r, g in zip(results, guessed)]
         print(json.dumps(objects if args.compare else objects[0]))
     elif args.compare:
-        print(format_table(results, profile))
+        print(format_table(results, profile, model))
         for r, g in zip(results, guessed):
             if g:
                 print(f"{r.algorithm} {g[0]}")
     else:
-        print(format_result(results[0], profile))
+        print(format_result(results[0], profile, model))
         if guessed[0]:
             print(guessed[0][0])
     if args.plot and not args.json:

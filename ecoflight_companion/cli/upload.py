@@ -16,6 +16,8 @@ from ecoflight_companion.cli.common import (
     PROFILE_HELP,
     TIMEOUT_RANGE_S,
     ArgumentParser,
+    add_keepout_options,
+    check_keepout,
     check_reserve,
     check_timeout,
     check_url,
@@ -53,7 +55,8 @@ EXIT_CODES = f"""exit codes:
   0  verified: the vehicle holds the planned mission (or --dry-run done)
   2  bad input (map, profile, options, goal or start outside the map, in a building, above
      the ceiling, an existing --out file without --overwrite); refused before connecting
-  3  no path joins start and goal
+  3  no path joins start and goal, or the plan has a corner cut or leg it could not keep
+     --margin beside and --clearance over the buildings (never uploaded)
   4  battery insufficient for the plan (both figures given; nothing uploaded)
   5  link or autopilot error (no autopilot, upload refused or abandoned; the previous
      mission is put back and the message says whether that worked)
@@ -90,6 +93,7 @@ def build_parser() -> ArgumentParser:
     add("--wind", default="0,0", metavar="E,N",
         help="wind (east, north) in m/s, blowing to; below the profile's top speed")
     add("--end", default="land", choices=ENDINGS, help="what to do at the goal")
+    add_keepout_options(parser)
     add("--reserve", type=float, default=20.0, metavar="PCT",
         help="battery reserve in %% of capacity, 0 to below 100 (default 20)")
     add("--force", action="store_true",
@@ -133,6 +137,8 @@ def request_from_args(args) -> pipeline.UploadRequest:
         start_mission=args.start_mission,
         force=args.force,
         timeout_s=args.timeout,
+        clearance_m=args.clearance,
+        margin_m=args.margin,
     )
 
 
@@ -140,7 +146,8 @@ def check_request(request: pipeline.UploadRequest, *, overwrite: bool = False) -
     """Every check that needs no vehicle, so a bad input never costs a connection.
 
     Loads the map (with an origin) and the profile, holds the speed to the
-    profile's range and the wind below its top speed, checks the goal (named
+    profile's range, the wind below its top speed and the clearance and margin
+    to the map (`check_keepout`), checks the goal (named
     "goal") and any --start against the map as the planner does, and the
     --out files (an existing NAME.plan, .waypoints or .backup.plan is refused
     unless `overwrite`; a directory must be one).
@@ -159,12 +166,15 @@ def check_request(request: pipeline.UploadRequest, *, overwrite: bool = False) -
     check_wind(request.wind, profile)
     model = energy_model("rotorcraft", profile)
     check_speed(request.speed, model)
+    check_keepout(obstacle_map, request.clearance_m, request.margin_m)
+    keep = dict(clearance_m=request.clearance_m, margin_m=request.margin_m)
     # Without --start the vehicle's position is the start, unknown until connected:
     # a free voxel stands in for it, so a bad goal is reported as the goal.
-    start = request.start_m if request.start_m is not None else _free_voxel_m(obstacle_map)
+    start = (request.start_m if request.start_m is not None
+             else _free_voxel_m(obstacle_map, **keep))
     try:
         make_problem(obstacle_map, request.goal_m if start is None else start, request.goal_m,
-                     model)
+                     model, **keep)
     except PlanInputError as error:
         if start is not None:
             raise
@@ -173,9 +183,10 @@ def check_request(request: pipeline.UploadRequest, *, overwrite: bool = False) -
     check_out(request.out, overwrite=overwrite)
 
 
-def _free_voxel_m(obstacle_map: maps.ObstacleMap) -> tuple[float, float, float] | None:
+def _free_voxel_m(obstacle_map: maps.ObstacleMap, *, clearance_m: float,
+                  margin_m: float) -> tuple[float, float, float] | None:
     """The centre of some voxel a drone may occupy (None if the map has none)."""
-    occ = maps.occupancy(obstacle_map)
+    occ = maps.occupancy(obstacle_map, clearance_m=clearance_m, margin_m=margin_m)
     open_columns = (occ.min_free_iz <= occ.max_free_iz).nonzero()
     if not len(open_columns[0]):
         return None

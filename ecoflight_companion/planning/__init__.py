@@ -29,6 +29,7 @@ from ecoflight_companion.planning.baselines import (
 )
 from ecoflight_companion.planning.ecoflight import plan_ecoflight
 from ecoflight_companion.planning.problem import Problem, make_problem
+from ecoflight_companion.planning.replan import keep_searches, kept_searches
 from ecoflight_companion.planning.result import PlanResult
 from ecoflight_companion.waypoints import ACCEPTANCE_RADIUS_M
 
@@ -101,7 +102,9 @@ def plan(
         (clearance and margin grown by the radius; start and goal joined to it
         vertically, `Problem.widened`); if that fails too, the first plan is
         returned with `unresolved["chords"]` > 0, which a caller that flies it
-        must refuse.
+        must refuse. In a process that keeps searches (`keep_searches`, the daemon's
+        planning worker), EcoFlight's searches to a goal planned to before are answered
+        from the kept goal tree (`replan`): the same least cost, far fewer expansions.
 
     Raises
     ------
@@ -138,4 +141,5 @@ def plan(
                                planning_s=time.perf_counter() - started)
 
 
-__all__ = ["plan", "PlanResult", "ALGORITHMS", "Problem", "make_problem", "check_speed"]
+__all__ = ["plan", "PlanResult", "ALGORITHMS", "Problem", "make_problem", "check_speed",
+           "keep_searches", "kept_searches"]

@@ -19,6 +19,10 @@ its edges is a clear segment for the exact voxel traversal.
 
 The edge cost of a move is taken at the layer of the voxel it leaves.
 
+A search can be kept and resumed towards another goal (`_search_box` with a
+non-empty heap; `replan.GoalTree` runs it backwards from a goal, so that
+replans from new starts reuse it).
+
 Exact, deterministic order (issue 16). The search runs on integer costs: the
 table is quantised to fixed point once per search (`integer_costs`: the
 largest entry becomes 12 * 2**COST_BITS, every entry a multiple of 12), and
@@ -428,10 +432,9 @@ def _sift_up(keys, where, pos):
 
 
 @njit(cache=True)
-def _sift_down(keys, where, size):
-    f = keys[0]
-    t = keys[1]
-    pos = 0
+def _sift_down(keys, where, size, pos):
+    f = keys[2 * pos]
+    t = keys[2 * pos + 1]
     while True:
         first = 4 * pos + 1
         if first >= size:
@@ -453,21 +456,45 @@ def _sift_down(keys, where, size):
     where[t & _NODE_MASK] = pos
 
 
+@njit(cache=True, inline="always")
+def _unflat(idx, sbx, sby):
+    """Box-local (lx, ly, lz) of flat index idx (the inverse of `_flat`)."""
+    mbx, mby = (1 << sbx) - 1, (1 << sby) - 1
+    lx = (((idx >> 9) & mbx) << 3) | (idx & 7)
+    ly = (((idx >> (9 + sbx)) & mby) << 3) | ((idx >> 3) & 7)
+    lz = ((idx >> (9 + sbx + sby)) << 3) | ((idx >> 6) & 7)
+    return lx, ly, lz
+
+
 @njit(cache=True)
 def _search_box(min_free, max_free, box, cost, moves, needs, vx, vy, vz, w, corr, q, start, goal,
-                state, g, where, limit, g_limit):
+                state, g, where, keys, size, bricks, expand_goal, limit, g_limit):
     """A* inside box = (x0, x1, y0, y1, z0, z1, sbx, sby); voxels outside are blocked.
 
     start/goal: global (ix, iy, iz); cost: int64 [layers, 26] from `integer_costs`;
     vx/vy/vz: `integer_octant_vertices` by axis; w/corr/q: `group_corrections`.
     state/g/where: zeroed uint8 / uninitialised int64 / uninitialised int32 arrays
-    indexed by `_flat` (brick order). Stops after `limit` expansions (limit <= 0:
-    never). Returns (goal index, or -1 when the region is exhausted, -2 at the
-    limit, -3 when a g-score passed g_limit; expansions).
+    indexed by `_flat` (brick order); keys: the heap, (f, `_tie`) pairs, of which the
+    first `size` are in use; bricks: zeroed uint8, one per brick (flat index >> 9).
+
+    size 0 starts a search at `start`. size > 0 resumes the search these arrays
+    hold (same start, same costs) towards a new `goal`: every open entry is re-keyed
+    with the heuristic towards it and the heap rebuilt. The closed nodes keep their
+    g, exact because every heuristic here is consistent, and the heap is the open
+    frontier around them, so the resumed A* is the A* of the new goal started with
+    those nodes closed. For that the goal, when popped, is expanded before returning
+    if `expand_goal` (a search that will be resumed), so that no closed node has
+    unexpanded successors.
+
+    Stops after `limit` expansions (limit <= 0: never), between two expansions, so
+    that a stopped search can be resumed towards the same goal: it then pops the
+    same nodes in the same order as one never stopped (the order is total). Returns
+    (goal index, or -1 when the region is exhausted, -2 at the limit, -3 when a
+    g-score passed g_limit; expansions; keys, perhaps grown; size; bricks newly
+    touched).
     """
     x0, x1, y0, y1, z0, z1 = box[0], box[1], box[2], box[3], box[4], box[5]
     sbx, sby = box[6], box[7]
-    mbx, mby = (1 << sbx) - 1, (1 << sby) - 1
     layered = cost.shape[0] > 1
     xs = np.empty(3, dtype=np.int64)  # index terms of the columns/rows/layers around a node
     ys = np.empty(3, dtype=np.int64)
@@ -476,35 +503,49 @@ def _search_box(min_free, max_free, box, cost, moves, needs, vx, vy, vz, w, corr
     s = _flat(start[0] - x0, start[1] - y0, start[2] - z0, sbx, sby)
     t = _flat(goal[0] - x0, goal[1] - y0, goal[2] - z0, sbx, sby)
 
-    capacity = 1 << 16
-    keys = np.empty(2 * capacity, dtype=np.int64)  # (f = g + h, `_tie`) of each entry
-    g[s] = 0
-    state[s] = _START
+    capacity = keys.shape[0] // 2
     h0 = _heuristic(goal[0] - start[0], goal[1] - start[1], goal[2] - start[2], vx, vy, vz,
                     w, corr, q)
     shift = 0  # h >> shift < 2**30 at the start: the tie word keeps h to 2**-30 of h(start)
     while (h0 >> shift) >= (1 << 30):
         shift += 1
-    keys[0] = h0
-    keys[1] = _tie(h0, shift, s)
-    size = 1
+    touched = 0
+    if size == 0:
+        g[s] = 0
+        state[s] = _START
+        keys[0] = h0
+        keys[1] = _tie(h0, shift, s)
+        where[s] = 0
+        size = 1
+        if bricks[s >> 9] == 0:
+            bricks[s >> 9] = 1
+            touched += 1
+    else:  # a new goal: re-key every open node, then heapify bottom-up
+        for p in range(size):
+            n = keys[2 * p + 1] & _NODE_MASK
+            lx, ly, lz = _unflat(n, sbx, sby)
+            h = _heuristic(goal[0] - lx - x0, goal[1] - ly - y0, goal[2] - lz - z0, vx, vy, vz,
+                           w, corr, q)
+            keys[2 * p] = g[n] + h
+            keys[2 * p + 1] = _tie(h, shift, n)
+            where[n] = p
+        for p in range((size - 2) // 4, -1, -1):
+            _sift_down(keys, where, size, p)
     expansions = 0
     while size > 0:
+        if expansions == limit and limit > 0:  # between expansions: resumable
+            return -2, expansions, keys, size, touched
         idx = keys[1] & _NODE_MASK
         size -= 1
         if size > 0:
             keys[0] = keys[2 * size]
             keys[1] = keys[2 * size + 1]
-            _sift_down(keys, where, size)
+            _sift_down(keys, where, size, 0)
         state[idx] |= _CLOSED
         expansions += 1
-        if idx == t:
-            return t, expansions
-        if expansions == limit:
-            return -2, expansions
-        lx = (((idx >> 9) & mbx) << 3) | (idx & 7)
-        ly = (((idx >> (9 + sbx)) & mby) << 3) | ((idx >> 3) & 7)
-        lz = ((idx >> (9 + sbx + sby)) << 3) | ((idx >> 6) & 7)
+        if idx == t and not expand_goal:
+            return t, expansions, keys, size, touched
+        lx, ly, lz = _unflat(idx, sbx, sby)
         for j in range(3):
             xs[j] = _x_part(lx + j - 1, sbx)
             ys[j] = _y_part(ly + j - 1, sbx)
@@ -555,9 +596,12 @@ def _search_box(min_free, max_free, box, cost, moves, needs, vx, vy, vz, w, corr
                 _sift_up(keys, where, p)
                 continue
             if ng > g_limit:
-                return -3, expansions
+                return -3, expansions, keys, size, touched
             g[n] = ng
             state[n] = np.uint8(k + 1)
+            if bricks[n >> 9] == 0:
+                bricks[n >> 9] = 1
+                touched += 1
             h = _heuristic(gx - moves[k, 0], gy - moves[k, 1], gz - moves[k, 2], vx, vy, vz,
                            w, corr, q)
             if size == capacity:
@@ -569,7 +613,9 @@ def _search_box(min_free, max_free, box, cost, moves, needs, vx, vy, vz, w, corr
             keys[2 * size + 1] = _tie(h, shift, n)
             _sift_up(keys, where, size)
             size += 1
-    return -1, expansions
+        if idx == t:
+            return t, expansions, keys, size, touched
+    return -1, expansions, keys, size, touched
 
 
 @njit(cache=True)
@@ -610,6 +656,18 @@ def _fresh_pages(count: int, dtype) -> np.ndarray:
     return np.frombuffer(buf, dtype=dtype, count=count)
 
 
+def search_arrays(volume: int):
+    """(state, g, where, keys, bricks) for `_search_box` over `volume` (padded) voxels."""
+    return (_fresh_pages(volume, np.uint8), _fresh_pages(volume, np.int64),
+            _fresh_pages(volume, np.int32), np.empty(2 << 16, dtype=np.int64),
+            np.zeros(max(1, volume >> 9), dtype=np.uint8))
+
+
+def _axes(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The octant vertices split by axis, as `_search_box` takes them."""
+    return tuple(np.ascontiguousarray(vertices[..., i]) for i in range(3))
+
+
 @functools.lru_cache(maxsize=64)
 def _tables_for(costs_bytes: bytes):
     costs = np.frombuffer(costs_bytes, dtype=np.int64)
@@ -630,6 +688,31 @@ def _heuristic_tables(int_table: np.ndarray, heuristic: bool):
 def full_box(occ) -> tuple[int, int, int, int, int, int]:
     """The search box covering the whole occupancy grid."""
     return (0, occ.nx, 0, occ.ny, 0, occ.nz)
+
+
+def box_layout(occ, box=None) -> tuple[np.ndarray, int]:
+    """(x0, x1, y0, y1, z0, z1, sbx, sby) as int64 for `_search_box`, and the padded volume.
+
+    Raises ValueError if the box is too large for int32 node ids.
+    """
+    box = full_box(occ) if box is None else tuple(int(v) for v in box)
+    bricks = [-(-(box[2 * i + 1] - box[2 * i]) // 8) for i in range(3)]  # whole bricks per axis
+    sbx, sby = (bricks[0] - 1).bit_length(), (bricks[1] - 1).bit_length()
+    volume = bricks[2] << (9 + sbx + sby)
+    if volume >= 2**31:
+        raise ValueError(f"a search box of {volume} (padded) voxels is too large for int32 ids")
+    return np.array(box + (sbx, sby), dtype=np.int64), volume
+
+
+def precisions(box_arr: np.ndarray, volume: int) -> tuple[tuple[int, int], ...]:
+    """(bits, g_limit) to search at, in order: the second only if the first overflows (-3).
+
+    COST_BITS unless an axis is so long that d . y could overflow; the retry's precision
+    keeps g <= (volume - 1) * 12 * 2**bits and |d . y| below 2**62: no overflow at all.
+    """
+    longest = int(max(box_arr[1] - box_arr[0], box_arr[3] - box_arr[2], box_arr[5] - box_arr[4]))
+    return ((min(COST_BITS, 56 - longest.bit_length()), _G_LIMIT),
+            (58 - volume.bit_length(), 1 << 62))
 
 
 def lattice_search(
@@ -682,30 +765,16 @@ def lattice_search(
     table = np.ascontiguousarray(np.asarray(cost_table, dtype=np.float64).reshape(-1, 26))
     if table.shape[0] not in (1, occ.nz):
         raise ValueError(f"cost table has {table.shape[0]} layers, expected 1 or {occ.nz}")
-    box = full_box(occ) if box is None else tuple(int(v) for v in box)
-    bricks = [-(-(box[2 * i + 1] - box[2 * i]) // 8) for i in range(3)]  # whole bricks per axis
-    sbx, sby = (bricks[0] - 1).bit_length(), (bricks[1] - 1).bit_length()
-    volume = bricks[2] << (9 + sbx + sby)
-    if volume >= 2**31:
-        raise ValueError(f"a search box of {volume} (padded) voxels is too large for int32 ids")
-    box_arr = np.array(box + (sbx, sby), dtype=np.int64)
+    box_arr, volume = box_layout(occ, box)
     start = np.asarray(start_cell, dtype=np.int64)
     goal = np.asarray(goal_cell, dtype=np.int64)
-    # COST_BITS unless an axis is so long that d . y could overflow; the retry's precision
-    # keeps g <= (volume - 1) * 12 * 2**bits and |d . y| below 2**62: no overflow at all.
-    longest = max(box[1] - box[0], box[3] - box[2], box[5] - box[4])
-    attempts = ((min(COST_BITS, 56 - longest.bit_length()), _G_LIMIT),
-                (58 - volume.bit_length(), 1 << 62))
-    for bits, g_limit in attempts:
+    for bits, g_limit in precisions(box_arr, volume):
         int_table = integer_costs(table, bits)
         vertices, q, w, corr = _heuristic_tables(int_table, heuristic)
-        state = _fresh_pages(volume, np.uint8)
-        g = _fresh_pages(volume, np.int64)
-        where = _fresh_pages(volume, np.int32)
-        t, expansions = _search_box(
+        state, g, where, keys, bricks = search_arrays(volume)
+        t, expansions, _, _, _ = _search_box(
             occ.min_free_iz, occ.max_free_iz, box_arr, int_table, _MOVES64, _NEEDS,
-            np.ascontiguousarray(vertices[..., 0]), np.ascontiguousarray(vertices[..., 1]),
-            np.ascontiguousarray(vertices[..., 2]), w, corr, q, start, goal, state, g, where,
+            *_axes(vertices), w, corr, q, start, goal, state, g, where, keys, 0, bricks, False,
             int(max_expansions), int(g_limit),
         )
         if t != -3:

@@ -41,7 +41,15 @@ import numpy as np
 from ecoflight_companion.energy import path_best_speed_mps
 from ecoflight_companion.planning.astar import lattice_search
 from ecoflight_companion.planning.problem import Problem
-from ecoflight_companion.planning.result import Flight, PlanResult, fly, fly_best_speed, make_result
+from ecoflight_companion.planning.result import (
+    Flight,
+    PlanResult,
+    best_flown_speed,
+    flown_energy_j,
+    fly,
+    fly_best_speed,
+    make_result,
+)
 from ecoflight_companion.waypoints import segment_is_clear
 
 #: Rise and Traverse's detours count the length of rising moves at this weight.
@@ -86,7 +94,7 @@ def _detour(problem: Problem, a, b, table: np.ndarray) -> tuple[np.ndarray, int]
         pad *= 2
 
 
-def _follow_line(problem: Problem, a, b, table: np.ndarray) -> tuple[np.ndarray, int]:
+def follow_line(problem: Problem, a, b, table: np.ndarray) -> tuple[np.ndarray, int]:
     """Walk the lattice line a -> b, detouring around blocked stretches (A* under `table`)."""
     occ = problem.occ
     line = lattice_line(a, b)
@@ -135,7 +143,7 @@ def plan_direct_astar(problem: Problem, speed: float | str = "auto") -> PlanResu
     """Direct Path Distance A*: the straight line, with local shortest detours."""
     started = time.perf_counter()
     problem.check_pockets()
-    cells, spent = _follow_line(problem, problem.start_cell, problem.goal_cell,
+    cells, spent = follow_line(problem, problem.start_cell, problem.goal_cell,
                                 problem.distance_table())
     return make_result("direct_astar", problem, _fly(problem, cells, speed),
                        expansions=spent, started_s=started)
@@ -150,7 +158,7 @@ def plan_rise_traverse(problem: Problem, speed: float | str = "auto") -> PlanRes
     top = int(np.clip(goal[2], low, high))
     step = 1 if top >= sz else -1
     rise = np.array([(sx, sy, z) for z in range(sz, top + step, step)], dtype=np.int64)
-    cells, spent = _follow_line(problem, rise[-1], goal, problem.distance_table(CLIMB_WEIGHT))
+    cells, spent = follow_line(problem, rise[-1], goal, problem.distance_table(CLIMB_WEIGHT))
     path = np.concatenate([rise, cells[1:]])
     flight = _fly(problem, path, speed, pinned=(len(rise) - 1,))
     return make_result("rise_traverse", problem, flight, expansions=spent, started_s=started)
@@ -163,14 +171,17 @@ def plan_direct(problem: Problem, speed: float | str = "auto") -> PlanResult:
     ends = problem.to_metres(cells[[0, -1]])
     model, wind = problem.model, problem.wind
     if len(cells) < 2:
-        flight = Flight(cells, ends[:1], model.profile.min_speed_mps, 0.0, 0.0)
+        flight = Flight(cells, ends[:1], model.profile.min_speed_mps, 0.0)
     else:
-        if speed == "auto":
+        automatic = speed == "auto"
+        if automatic:
             speed = path_best_speed_mps(model, ends, wind)
-        energy = model.path_energy_j(ends, float(speed), wind)
-        flight = Flight(cells, ends, float(speed), energy, energy)
+        energy = flown_energy_j(problem, ends, float(speed))
+        flight = Flight(cells, ends, float(speed), energy)
+        if automatic:
+            flight = best_flown_speed(problem, flight)
     return make_result("direct", problem, flight, expansions=0, started_s=started, is_bound=True)
 
 
-__all__ = ["lattice_line", "plan_direct", "plan_direct_astar", "plan_rise_traverse",
+__all__ = ["lattice_line", "follow_line", "plan_direct", "plan_direct_astar", "plan_rise_traverse",
            "plan_shortest", "CLIMB_WEIGHT"]

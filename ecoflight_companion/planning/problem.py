@@ -16,8 +16,9 @@ from ecoflight_companion import maps
 from ecoflight_companion.energy import EnergyModel, Wind, as_wind
 from ecoflight_companion.errors import NoPathError, PlanInputError
 from ecoflight_companion.lattice import MOVES, move_vectors_m
+from ecoflight_companion.planning import replan
 from ecoflight_companion.planning.astar import lattice_search
-from ecoflight_companion.waypoints import ACCEPTANCE_RADIUS_M, Keepout, keepout
+from ecoflight_companion.waypoints import ACCEPTANCE_RADIUS_M, Keepout
 
 #: Expansions spent, before a search, checking that neither end is shut in a
 #: small pocket (a big A* would otherwise exhaust the whole city to learn it).
@@ -80,8 +81,7 @@ class Problem:
         radius = self.acceptance_radius_m
         if radius <= 0 or self.lead_in is not None:
             return None
-        wide = maps.occupancy(self.map, clearance_m=self.clearance_m + radius,
-                              margin_m=self.margin_m + radius)
+        wide = replan.kept_occupancy(self.map, self.clearance_m + radius, self.margin_m + radius)
         ends = []
         for cell in (self.start_cell, self.goal_cell):
             x, y, z = cell
@@ -113,14 +113,22 @@ class Problem:
         return np.linalg.norm(moves, axis=1) * np.where(moves[:, 2] > 0, climb_weight, 1.0)
 
     def full_search(self, table: np.ndarray):
-        """A* over the whole grid from start to goal; NoPathError (explained) if none."""
-        result = lattice_search(self.occ, self.start_cell, self.goal_cell, table)
+        """A* over the whole grid from start to goal; NoPathError (explained) if none.
+
+        When the process keeps searches (`replan.keep_searches`), the goal's kept
+        tree answers (same cost, usually far fewer expansions on a replan).
+        """
+        result = replan.kept_search(self.occ, self.start_cell, self.goal_cell, table)
+        if result is None:
+            result = lattice_search(self.occ, self.start_cell, self.goal_cell, table)
         if not result.found:
             raise self.no_path()
         return result
 
     def check_pockets(self) -> None:
         """Raise NoPathError early if the start or the goal is shut in a small region."""
+        if replan.known_connected(self.occ, self.start_cell, self.goal_cell):
+            return
         table = self.distance_table()
         for a, b in ((self.start_cell, self.goal_cell), (self.goal_cell, self.start_cell)):
             probe = lattice_search(self.occ, a, b, table, max_expansions=POCKET_EXPANSIONS)
@@ -225,7 +233,7 @@ def make_problem(
     MapError
         Negative clearance or margin.
     """
-    occ = maps.occupancy(obstacle_map, clearance_m=clearance_m, margin_m=margin_m)
+    occ, rule = replan.occupancy_and_keepout(obstacle_map, clearance_m, margin_m)
     try:
         radius = float(acceptance_radius_m)
     except (TypeError, ValueError):
@@ -238,7 +246,7 @@ def make_problem(
     start = _snap(obstacle_map, occ, start_m, "start")
     goal = _snap(obstacle_map, occ, goal_m, "goal")
     return Problem(obstacle_map, occ, start, goal, model, as_wind(wind), float(clearance_m),
-                   float(margin_m), keepout(obstacle_map, clearance_m, margin_m), radius)
+                   float(margin_m), rule, radius)
 
 
 def move_indices(cells: np.ndarray) -> np.ndarray:

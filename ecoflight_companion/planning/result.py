@@ -5,6 +5,14 @@
 segment and every corner cut clear of the buildings by distance, no two
 waypoints closer than the acceptance radius, none collinear) and
 `PlanResult` holds the outcome, for EcoFlight and the baselines alike.
+
+Every flight is costed the way the autopilot flies it (`flown`: the flight
+model's legs with their acceleration, corner speeds and stop at the goal,
+`flight_model.mission_flight`, for a model with a power curve; the paper
+model, which has none, by its own constant-speed `path_energy_j`). The
+simplification and polish rank their edits with the model's fast
+constant-speed sum; which flight is returned, and the energy reported, is
+the flight model's.
 """
 
 from __future__ import annotations
@@ -16,10 +24,46 @@ from typing import Sequence
 
 import numpy as np
 
-from ecoflight_companion.energy import path_best_speed_mps
+from scipy.optimize import minimize_scalar
+
+from ecoflight_companion.energy import EnergyModel, Wind, path_best_speed_mps
+from ecoflight_companion.flight_model import mission_flight
 from ecoflight_companion.planning.problem import Problem, path_cost
 from ecoflight_companion import maps
+from ecoflight_companion.vehicle_limits import profile_limits
 from ecoflight_companion.waypoints import flight_cells, keepout, refine_waypoints
+
+#: Speeds scanned over the profile's range before the flown speed is refined.
+FLOWN_SPEED_SCAN = 13
+
+
+def flown(model: EnergyModel, waypoints_m: np.ndarray, speed_mps: float, *,
+          acceptance_radius_m: float, wind: Wind | Sequence[float] | None = None
+          ) -> tuple[float, float]:
+    """(energy J, duration s) of flying `waypoints_m` at `speed_mps` as the autopilot does.
+
+    From hovering at the first waypoint to stopping at the last (no take-off or
+    landing: they are the same for every path between the same two points).
+    A model with a power curve (`power_w`, the rotorcraft model) is flown by
+    `flight_model.mission_flight` within the profile's limits and this
+    acceptance radius; the paper model, which has only energies per segment,
+    by its `path_energy_j` and `path_duration_s`.
+
+    Example
+    -------
+    >>> e, t = flown(energy_model(), np.array([[0, 0, 5], [50, 0, 5]]), 8.0,
+    ...              acceptance_radius_m=2.0)                  # doctest: +SKIP
+    """
+    points = np.asarray(waypoints_m, dtype=np.float64).reshape(-1, 3)
+    if len(points) < 2:
+        return 0.0, 0.0
+    if not hasattr(model, "power_w"):
+        return (model.path_energy_j(points, speed_mps, wind),
+                model.path_duration_s(points, speed_mps, wind))
+    limits = dataclasses.replace(profile_limits(model.profile),
+                                 acceptance_radius_m=acceptance_radius_m or None)
+    flight = mission_flight(points, speed_mps, limits, model, wind)
+    return flight.energy_j, flight.duration_s
 
 
 @dataclass(frozen=True, eq=False)
@@ -33,12 +77,12 @@ class PlanResult:
     waypoints_m : float64 [M, 3], the flown waypoints (voxel centres, ENU metres; a corner
         moved off the lattice path to keep its cut clear is still a free voxel's centre)
     cruise_speed_mps : the ground speed the flight is planned and costed at
-    energy_j : `model.path_energy_j` of `waypoints_m` at that speed (the flown mission)
+    energy_j : `flown` energy of `waypoints_m` at that speed (the mission as flown)
     lattice_energy_j : sum of the lattice edge costs along `cells` at that speed
-    energy_before_j : `path_energy_j` of the lattice path flown cell by cell (before
+    energy_before_j : `flown` energy of the lattice path flown cell by cell (before
         simplification); energy_j <= energy_before_j except where a corner had to move
         outwards to keep its cut clear (`waypoints.flight_cells`)
-    length_m, duration_s : of the flown waypoints
+    length_m : of the flown waypoints; duration_s : their `flown` duration
     expansions : A* expansions, summed over every search the plan ran
     planning_s : wall-clock time of the whole plan
     waypoints_before, waypoints_after : len(cells), len(waypoints_m)
@@ -105,13 +149,12 @@ class PlanResult:
 
 @dataclass(frozen=True, eq=False)
 class Flight:
-    """A lattice path flown at one speed: the simplified waypoints and their energy."""
+    """A lattice path flown at one speed: the simplified waypoints and their `flown` energy."""
 
     cells: np.ndarray
     waypoints_m: np.ndarray
     speed_mps: float
     energy_j: float
-    energy_before_j: float
     unresolved: dict = field(default_factory=dict)
     pinned_cells: tuple = ()
     polished: bool = False
@@ -180,6 +223,21 @@ def _local_energy(problem: Problem, speed_mps: float):
     return energies
 
 
+def flown_energy_j(problem: Problem, waypoints_m: np.ndarray, speed_mps: float) -> float:
+    """`flown` energy (J) of waypoints in this problem (its model, radius and wind)."""
+    return flown(problem.model, waypoints_m, speed_mps,
+                 acceptance_radius_m=problem.acceptance_radius_m, wind=problem.wind)[0]
+
+
+def _corners_only(points_m: np.ndarray) -> np.ndarray:
+    """A lattice path's points without those inside a run of equal moves (the same flight)."""
+    if len(points_m) <= 2:
+        return points_m
+    steps = np.diff(points_m, axis=0)
+    turns = np.flatnonzero(np.any(steps[1:] != steps[:-1], axis=1)) + 1
+    return points_m[np.concatenate([[0], turns, [len(points_m) - 1]])]
+
+
 def fly(problem: Problem, cells: np.ndarray, speed_mps: float, *,
         pinned: Sequence[int] = (), polish: bool = False) -> Flight:
     """The waypoints of `cells` at `speed_mps` (`waypoints.flight_cells`), and their energy.
@@ -198,15 +256,14 @@ def fly(problem: Problem, cells: np.ndarray, speed_mps: float, *,
                         pinned=pinned, acceptance_radius_m=problem.acceptance_radius_m,
                         local_energy_j=_local_energy(problem, speed_mps), polish=polish)
     waypoints = problem.to_metres(made.cells)
-    before = energy_j(problem.to_metres(cells)) if len(cells) > 1 else 0.0
-    after = energy_j(waypoints) if len(waypoints) > 1 else 0.0
+    after = flown_energy_j(problem, waypoints, speed_mps)
     pins = tuple(tuple(int(v) for v in cells[p]) for p in pinned if 0 < p < len(cells) - 1)
-    return Flight(cells, waypoints, float(speed_mps), after, before, made.unresolved, pins,
-                  polish)
+    return Flight(cells, waypoints, float(speed_mps), after, made.unresolved, pins, polish)
 
 
 def polish_flight(problem: Problem, flight: Flight) -> Flight:
-    """`flight` with its corners polished (`waypoints.refine_waypoints`): never dearer."""
+    """`flight` with its corners polished (`waypoints.refine_waypoints`): never dearer
+    as flown (a polish the flight model prices higher is not taken)."""
     if flight.polished or len(flight.waypoints_m) <= 2:
         return flight
     model, wind, speed = problem.model, problem.wind, flight.speed_mps
@@ -221,8 +278,8 @@ def polish_flight(problem: Problem, flight: Flight) -> Flight:
                             acceptance_radius_m=problem.acceptance_radius_m,
                             local_energy_j=_local_energy(problem, speed), polish=True)
     waypoints = problem.to_metres(made.cells)
-    energy = energy_j(waypoints)
-    if energy > flight.energy_j:  # cannot happen (every move lowers it); keep the old then
+    energy = flown_energy_j(problem, waypoints, speed)
+    if energy > flight.energy_j:  # every move lowers the constant-speed sum; not always this
         return dataclasses.replace(flight, polished=True)
     return dataclasses.replace(flight, waypoints_m=waypoints, energy_j=energy,
                                unresolved=made.unresolved, polished=True)
@@ -233,7 +290,8 @@ def fly_best_speed(problem: Problem, cells: np.ndarray, *, pinned: Sequence[int]
 
     The speed best for the lattice path is found first; the path is simplified
     at it; then the speed best for the simplified waypoints is found, and the
-    lattice path simplified again at that speed, which is the one reported.
+    lattice path simplified again at that speed; the cheaper flight of the two
+    then gets the speed that flies its waypoints cheapest (`best_flown_speed`).
     """
     if len(cells) < 2:
         return fly(problem, cells, problem.model.profile.min_speed_mps, pinned=pinned)
@@ -241,7 +299,32 @@ def fly_best_speed(problem: Problem, cells: np.ndarray, *, pinned: Sequence[int]
     first = fly(problem, cells, speed, pinned=pinned)
     speed = path_best_speed_mps(problem.model, first.waypoints_m, problem.wind)
     second = fly(problem, cells, speed, pinned=pinned)
-    return min(first, second, key=lambda f: f.energy_j)
+    return best_flown_speed(problem, min(first, second, key=lambda f: f.energy_j))
+
+
+def best_flown_speed(problem: Problem, flight: Flight) -> Flight:
+    """`flight` at the cruise speed that makes its `flown` energy least (same waypoints).
+
+    The constant-speed optimum the flight was simplified at ignores the slowing
+    for corners and the accelerations after them, which can move the flown
+    optimum by several m/s: a scan of FLOWN_SPEED_SCAN speeds over the
+    profile's range, then a bounded search between the best one's neighbours.
+    """
+    if len(flight.waypoints_m) < 2:
+        return flight
+    p = problem.model.profile
+
+    def energy(v: float) -> float:
+        return flown_energy_j(problem, flight.waypoints_m, v)
+
+    scan = np.linspace(p.min_speed_mps, p.max_speed_mps, FLOWN_SPEED_SCAN)
+    best = int(np.argmin([energy(v) for v in scan]))
+    low, high = scan[max(best - 1, 0)], scan[min(best + 1, len(scan) - 1)]
+    found = minimize_scalar(energy, bounds=(low, high), method="bounded",
+                            options={"xatol": 1e-5})
+    if not found.fun < flight.energy_j:
+        return flight
+    return dataclasses.replace(flight, speed_mps=float(found.x), energy_j=float(found.fun))
 
 
 def make_result(
@@ -267,6 +350,8 @@ def make_result(
     model, wind, speed = problem.model, problem.wind, flight.speed_mps
     waypoints = flight.waypoints_m
     moving = len(waypoints) > 1
+    before = flight.energy_j if is_bound else flown_energy_j(
+        problem, _corners_only(problem.to_metres(flight.cells)), speed)
     return PlanResult(
         algorithm=algorithm,
         cells=np.asarray(flight.cells, dtype=np.int32),
@@ -274,9 +359,10 @@ def make_result(
         cruise_speed_mps=speed,
         energy_j=flight.energy_j,
         lattice_energy_j=path_cost(flight.cells, problem.energy_table(speed)),
-        energy_before_j=flight.energy_before_j,
+        energy_before_j=before,
         length_m=float(np.linalg.norm(np.diff(waypoints, axis=0), axis=1).sum()),
-        duration_s=model.path_duration_s(waypoints, speed, wind) if moving else 0.0,
+        duration_s=flown(model, waypoints, speed, acceptance_radius_m=problem.acceptance_radius_m,
+                         wind=wind)[1] if moving else 0.0,
         expansions=int(expansions),
         planning_s=time.perf_counter() - started_s,
         waypoints_before=len(flight.cells),

@@ -20,6 +20,9 @@ def pytest_collection_modifyitems(items):
     for item in items:
         if Path(str(item.fspath)).parent == Path(__file__).parent:
             item.add_marker(pytest.mark.sitl)
+            # With pytest-xdist (make test): every SITL on one worker, one at a time, so two
+            # real autopilots never compete for the cores and their instance numbers.
+            item.add_marker(pytest.mark.xdist_group("sitl"))
 
 
 @pytest.fixture

@@ -71,8 +71,10 @@ def test_start_mission_right_after_boot_flies_to_touchdown_and_exits_0(sitl, tmp
     # On the ground: PX4 SIH's height estimate drifts by a metre or so in a flight.
     assert abs(last["alt_rel"]) < 2.5
     # The planned cruise speed is the flown one: the lean limit is planned with.
+    # (ArduCopter: the lean limit, 10.3 m/s, or the fitted profile's 10 m/s top speed,
+    # the fastest its log flew, whichever is lower)
     assert summary["vehicle_limits"]["speed_limited_by"].startswith(
-        "ANGLE_MAX" if flavour == "ardupilot" else "MPC_TILTMAX_AIR")
+        ("ANGLE_MAX", "profile") if flavour == "ardupilot" else "MPC_TILTMAX_AIR")
     assert abs(flight["cruise_speed_mps"] - summary["cruise_speed_mps"]) <= 0.5, flight
     # The mission's predicted duration (flight_model) is the flown one, on the vehicle's clock.
     assert abs(summary["duration_s"] - flight["duration_s"]) <= 0.10 * flight["duration_s"], (
@@ -136,38 +138,71 @@ def test_a_goal_posted_in_flight_is_flown_from_where_the_vehicle_is(sitl, tmp_pa
         daemon.stop()
 
 
-def test_low_battery_in_flight_ends_in_rtl_home(sitl, tmp_path):
-    # An 800 mAh pack (the SITL quad draws ~28 A): the rest of the flight stops
-    # fitting above the reserve about a minute into it.
-    vehicle = sitl("ardupilot", {"BATT_CAPACITY": 800})
-    daemon = _daemon(vehicle, tmp_path, "--on-low-battery", "rtl", "--reserve", "20")
+def test_low_battery_in_flight_flies_a_planned_return_home_in_auto(sitl, tmp_path):
+    # A 400 mAh pack (the SITL quad draws ~28 A: 2 % a second) read against the profile's
+    # 3300 mAh: the charge falls 8 times faster than planned, and with half of it kept in
+    # reserve the rest of the flight stops fitting some 15 s after take-off, on the
+    # first leg, while the way home still fits.
+    vehicle = sitl("ardupilot", {"BATT_CAPACITY": 400})
+    daemon = _daemon(vehicle, tmp_path, "--reserve", "50")  # --on-low-battery return
     try:
         code, body = daemon.post("/v1/goals", json={"goal": list(GOAL_M),
                                                     "start_mission": True})
         assert code == 200, body
-        alerted = daemon.wait_for(
-            lambda s: any("RTL commanded" in a for a in s["alerts"]),
-            "the low-battery RTL", timeout_s=180)
-        assert any("no longer fits the battery" in a for a in alerted["alerts"])
+        returning = daemon.wait_for(
+            lambda s: (s["low_battery"] or {}).get("state") in ("returning", "returned", "rtl",
+                                                                "rtl failed"),
+            "the low-battery return", timeout_s=120)
+        low = returning["low_battery"]
+        assert low["state"] in ("returning", "returned"), returning["alerts"]
+        assert "no longer fits the battery" in low["reason"] and low["energy_j"] > 0
+        record = daemon.get(f"/v1/missions/{low['mission_id']}")[1]
+        commands = [i["command"] for i in record["plan"]["mission"]["items"]]
+        assert commands[-1] == 21 and 22 not in commands  # from the air, ending in LAND
         home = daemon.wait_for(
-            lambda s: s["vehicle"].get("landed") is True
-            and s["vehicle"]["position"]["alt_rel"] < 1.0,
-            "the vehicle back on the ground", timeout_s=240)
+            lambda s: s["low_battery"]["state"] == "returned", "the return to land",
+            timeout_s=180)
+        # Landed by our mission in AUTO (the daemon saw it end on its LAND item), not RTL.
+        assert home["mission"]["id"] == low["mission_id"]
+        assert home["mission"]["status"] == "completed" and home["vehicle"]["landed"]
         assert math.dist(_local_xy(home), HOME_LOCAL_M) < 3.0, _local_xy(home)
+        assert not any("RTL commanded" in a for a in home["alerts"])
     finally:
         daemon.stop()
 
 
 def test_the_mock_flies_a_mission_as_long_as_arducopter_sitl_does(sitl, tmp_path):
     """The same goal from the same home on sitl_mock (ArduPilot flavour, its own
-    kinematics and parameters) and on ArduCopter SITL: flight durations within 10 %."""
+    kinematics and parameters) and on ArduCopter SITL: flight durations within 10 %.
+
+    And the track ArduCopter flew (its own position reports, every 0.25 simulated s,
+    linearly interpolated) keeps the asked 1 m beside and 2 m over every building, by
+    the distance judge of tests/test_clearance.py: its first leg climbs past a building
+    1.2 m away as planned, and the autopilot's corner cut and overshoot stay in the
+    margin. (The mock's own track: test_clearance.py.)
+    """
     from autopilots import home_of
+    from test_clearance import columns, enu_track, track_distances
+
+    from ecoflight_companion import pipeline
     from sitl_mock import MockAutopilot, free_udp_port
 
     vehicle = sitl("ardupilot")
-    code, out, err, _ = _upload(vehicle, tmp_path / "sitl", "--start-mission", "--json")
-    assert code == 0, err
-    on_sitl = json.loads(out)["flight"]["duration_s"]
+    # In this process, to keep the track: the one ecoflight-upload flow, sampled finely.
+    (tmp_path / "sitl").mkdir()
+    result = pipeline.run(pipeline.UploadRequest(
+        map_path=CITY, goal_m=GOAL_M, url=vehicle.url, profile_path=PROFILES["ardupilot"],
+        out=tmp_path / "sitl" / "flight.plan", start_mission=True, timeout_s=60.0,
+        track_sample_s=0.05))
+    assert result.verified and result.flight is not None
+    on_sitl = result.flight.duration_s
+    city = maps.load(CITY)
+    flown = [(p.lat_deg, p.lon_deg, p.alt_rel_m) for p in result.flight.track]
+    gap, height = track_distances(enu_track(city, flown), columns(city), 1.0, 2.0)
+    print(f"ArduCopter SITL track: {len(flown)} samples, least horizontal distance "
+          f"{gap:.2f} m (margin 1 m), least height over a roof within it {height:.2f} m "
+          "(clearance 2 m)")
+    assert gap >= 1.0 and height >= 2.0, (gap, height)
     with MockAutopilot(("127.0.0.1", free_udp_port()), flavour="ardupilot", speedup=10.0,
                        home=home_of()) as mock:
         code, out, err, _ = _upload(mock, tmp_path / "mock", "--start-mission", "--json")

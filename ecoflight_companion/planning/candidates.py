@@ -1,0 +1,128 @@
+"""EcoFlight's last step: of several candidate routes, the one whose flight costs least.
+
+The least-energy lattice path is not the least-energy flight (issue 14; measured
+in docs/results). Its edges are costed one lattice move at a time, so
+
+- a climb is costed as 45-degree or vertical moves, each at the vertical speed
+  limit with the rotors working against gravity and hovering meanwhile; flown,
+  the same climb is spread over a long leg at cruise speed and costs only its
+  work against gravity (and the paper model's hover term for the extra time);
+- a horizontal run in a direction between the 8 lattice headings is costed
+  up to 8 % too long (the octile metric), while flown it is one straight leg;
+- among the many lattice paths of equal cost, the one A* returns decides
+  where the string pulling can cut corners.
+
+So the route the search prefers may, once flown, cost more than another that
+the lattice prices higher. EcoFlight therefore also flies, exactly as its own
+path (`result.fly` at a fixed speed, `result.fly_best_speed` at "auto", then the
+corner polish of `result.make_result`), the least-cost route of the lattice
+costed as flown legs (`leg_table`): every move priced as a stretch of a long
+straight leg in its direction, its rise or drop spread over that leg (vertical
+moves keep their own cost), the energy-aware any-angle view of the lattice.
+It keeps the one of least `result.flown` energy. That is one more A* search,
+so a plan takes longer; the candidate keeps every rule the first one does (the
+same simplifier and checks).
+
+The baselines' own routes (least length, the straight line with detours) are
+deliberately not candidates: EcoFlight would then win the paper's comparison
+by construction.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ecoflight_companion.lattice import MOVES
+from ecoflight_companion.planning.problem import Problem
+from ecoflight_companion.planning.result import (
+    Flight,
+    best_flown_speed,
+    fly,
+    fly_best_speed,
+    polish_flight,
+)
+
+#: A leg of this many horizontal moves prices the rise of one (`leg_table`).
+LEG_MOVES = 64
+#: A move priced as part of a descending leg costs at least this share of the cheapest move.
+LEAST_MOVE_SHARE = 0.05
+
+
+def leg_table(problem: Problem, speed_mps: float) -> np.ndarray:
+    """Each lattice move's energy as part of a long straight leg in its direction (J).
+
+    A move with horizontal part h and rise dz costs E(K h, dz) - E((K - 1) h, 0),
+    K = LEG_MOVES, E the model's segment energy at `speed_mps`: what the move
+    adds to a leg of K such moves that has all the rise of one of them, i.e.
+    its level cost plus its climb at a gentle slope. Level and vertical moves
+    keep `Problem.energy_table`'s cost. Entries are at least LEAST_MOVE_SHARE of
+    the cheapest move (a descent may refund energy), so every one is > 0.
+
+    Returns
+    -------
+    float64 [26], or [nz, 26] when the wind varies with height (as the energy table)
+    """
+    model, m = problem.model, problem.map
+    res, vres = m.resolution, m.vertical_resolution
+    base = problem.energy_table(speed_mps)
+    nz = problem.occ.nz
+    long = model.edge_cost_table(res * LEG_MOVES, vres, speed_mps, problem.wind, nz=nz)
+    level = model.edge_cost_table(res * (LEG_MOVES - 1), vres, speed_mps, problem.wind, nz=nz)
+    moves = MOVES.astype(np.int64)
+    index = {tuple(v): k for k, v in enumerate(moves)}
+    table = np.array(base, dtype=np.float64, copy=True)
+    floor = LEAST_MOVE_SHARE * float(np.min(base))
+    for k, (dx, dy, dz) in enumerate(moves):
+        if dz == 0 or (dx, dy) == (0, 0):
+            continue
+        flat_k = index[(int(dx), int(dy), 0)]
+        table[..., k] = np.maximum(long[..., k] - level[..., flat_k], floor)
+    return table
+
+
+def flown_legs_route(problem: Problem, speed_mps: float) -> tuple[np.ndarray, int]:
+    """The least-cost lattice path under `leg_table` at `speed_mps`, and its A* expansions."""
+    search = problem.full_search(leg_table(problem, speed_mps))
+    return search.cells, search.expansions
+
+
+def least_energy_flight(problem: Problem, flight: Flight, speed: float | str
+                        ) -> tuple[Flight, int]:
+    """The cheapest as flown of `flight` (EcoFlight's own) and the flown-legs route's.
+
+    The candidate route is flown as `flight` was: at the fixed speed
+    (`result.fly`), or with "auto" at its own best speed (`result.fly_best_speed`;
+    `flight` gets `result.best_flown_speed`); every flight is polished
+    (`result.polish_flight`) and the cheapest is returned (with "auto", at the
+    speed that flies its polished waypoints cheapest).
+
+    Parameters
+    ----------
+    problem : Problem
+    flight : the flight of the least-energy lattice path at its speed
+    speed : "auto" or the fixed cruise speed (m/s)
+
+    Returns
+    -------
+    (Flight, expansions) : the chosen flight, polished; the A* expansions the
+        candidate's search took.
+
+    Raises
+    ------
+    NoPathError
+        Never in practice: the candidate joins the same start and goal as `flight`.
+    """
+    if len(flight.waypoints_m) < 2:
+        return flight, 0
+    automatic = speed == "auto"
+    cells, spent = flown_legs_route(problem, flight.speed_mps)
+    flights = [best_flown_speed(problem, flight) if automatic else flight]
+    if not (cells.shape == flight.cells.shape and np.array_equal(cells, flight.cells)):
+        flights.append(fly_best_speed(problem, cells) if automatic
+                       else fly(problem, cells, flight.speed_mps))
+    best = min((polish_flight(problem, f) for f in flights), key=lambda f: f.energy_j)
+    # the polish moved corners: the speed that flies them cheapest may have moved too
+    return (best_flown_speed(problem, best) if automatic else best), spent
+
+
+__all__ = ["least_energy_flight", "flown_legs_route", "leg_table", "LEG_MOVES"]
