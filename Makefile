@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-slow test-sitl lint clean
+.PHONY: demo test doctest test-slow test-sitl lint clean
 
 $(BIN)/activate: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,6 +16,11 @@ demo: $(BIN)/activate
 
 test: $(BIN)/activate
 	$(BIN)/python -m pytest
+	$(MAKE) doctest
+
+# The docstrings' examples (those that need no vehicle) run as written.
+doctest: $(BIN)/activate
+	$(BIN)/python -m pytest -q -p no:xdist -o addopts="" --doctest-modules ecoflight_companion sitl_mock
 
 test-slow: $(BIN)/activate
 	$(BIN)/python -m pytest -m slow

@@ -322,6 +322,7 @@ def compare_missions(
 
     Example
     -------
+    >>> items = [MissionItem(0, 6, 16, 1, 1, 0.0, 2.0, 0.0, float("nan"), 1, 2, 30.0, 0)]
     >>> compare_missions(items, items, "px4")
     []
     """
@@ -1080,7 +1081,9 @@ async def connect(url: str = DEFAULT_URL, *, timeout_s: float = 10.0) -> Link:
 
     Example
     -------
-    >>> async with await connect("udpin://127.0.0.1:14540", timeout_s=5) as link:
+    (needs an autopilot, so not run as a doctest)
+
+    >>> async with await connect("udpin://127.0.0.1:14540", timeout_s=5) as link:  # doctest: +SKIP
     ...     print(link.flavour, await link.home())
     """
     log_subscribe(_log_mavsdk)

@@ -376,7 +376,9 @@ def load(path: str | os.PathLike) -> ObstacleMap:
 
     Example
     -------
-    >>> m = load("missions/city.npz")  # doctest: +SKIP
+    >>> m = load("missions/city.npz")
+    >>> m.heights.shape, m.resolution
+    ((600, 600), 1.0)
     """
     name = str(path)
     if not Path(path).exists():

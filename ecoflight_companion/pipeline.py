@@ -30,8 +30,10 @@ never writes, the vehicle). Only the named errors of
 
 Example
 -------
->>> result = run(UploadRequest(map_path="missions/city.npz", goal_m=(574.5, 574.5, 30.0)))
->>> result.verified, result.plan_path
+(needs an autopilot, so not run as a doctest)
+
+>>> result = run(UploadRequest(map_path="missions/city.npz", goal_m=(574.5, 574.5, 30.0)))  # doctest: +SKIP
+>>> result.verified, result.plan_path  # doctest: +SKIP
 """
 
 from __future__ import annotations
@@ -322,8 +324,10 @@ def return_goal_m(obstacle_map: maps.ObstacleMap, home: tuple[float, float, floa
 
     Example
     -------
-    >>> return_goal_m(city, state.home)
-    (20.0, 20.0, 3.0)
+    >>> city = maps.load("missions/city.npz")
+    >>> x, y, z = return_goal_m(city, maps.enu_to_geodetic(city, 4.5, 4.5, 0.0))
+    >>> round(x, 6), round(y, 6), z
+    (4.5, 4.5, 2.5)
     """
     x, y, _ = maps.geodetic_to_enu(obstacle_map, *home)
     width_m, depth_m, _ = obstacle_map.extent_m
@@ -450,8 +454,11 @@ def prepare(obstacle_map: maps.ObstacleMap, profile: DroneProfile,
 
     Example
     -------
-    >>> prepared = prepare(city, default_profile(), state, UploadRequest("city.npz", (90, 80, 20)))
-    >>> prepared.mission.flavour == state.flavour
+    (`state` is what `deliver`'s link read from the vehicle, so not run as a doctest)
+
+    >>> prepared = prepare(city, default_profile(), state,
+    ...                    UploadRequest("city.npz", (90, 80, 20)))  # doctest: +SKIP
+    >>> prepared.mission.flavour == state.flavour  # doctest: +SKIP
     True
     """
     limits = vehicle_limits(state.flavour, state.params, profile)
@@ -650,8 +657,10 @@ async def upload(request: UploadRequest, progress: Progress = _noop) -> UploadRe
 
     Example
     -------
-    >>> result = asyncio.run(upload(UploadRequest("missions/city.npz", (574.5, 574.5, 30))))
-    >>> result.verified
+    (needs an autopilot, so not run as a doctest)
+
+    >>> result = asyncio.run(upload(UploadRequest("missions/city.npz", (574.5, 574.5, 30))))  # doctest: +SKIP
+    >>> result.verified  # doctest: +SKIP
     True
     """
     clock = _Clock()

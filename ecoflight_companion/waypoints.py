@@ -344,8 +344,11 @@ def segment_is_clear(occ, a_cell: Sequence[int], b_cell: Sequence[int]) -> bool:
 
     Example
     -------
-    >>> segment_is_clear(occ, (0, 0, 5), (40, 12, 5))   # doctest: +SKIP
-    True
+    >>> from ecoflight_companion import maps
+    >>> city = maps.load("missions/city.npz")
+    >>> occ = maps.occupancy(city, clearance_m=2.0, margin_m=1.0)
+    >>> segment_is_clear(occ, (4, 4, 5), (4, 300, 5)), segment_is_clear(occ, (4, 4, 5), (300, 300, 5))
+    (True, False)
     """
     return bool(_segment_clear(
         occ.min_free_iz, occ.max_free_iz, occ.nz,
@@ -384,8 +387,11 @@ class Keepout:
 
         Example
         -------
-        >>> k = keepout(city, clearance_m=2.0, margin_m=1.0)          # doctest: +SKIP
-        >>> k.segment_is_clear((1.0, 1.0, 7.0), (201.0, 3.0, 7.0))    # doctest: +SKIP
+        >>> from ecoflight_companion import maps
+        >>> k = keepout(maps.load("missions/city.npz"), clearance_m=2.0, margin_m=1.0)
+        >>> k.segment_is_clear((4.5, 4.5, 7.0), (4.5, 300.5, 7.0))     # along a street
+        True
+        >>> k.segment_is_clear((4.5, 4.5, 7.0), (300.5, 300.5, 7.0))   # through blocks
         False
         """
         a = np.asarray(a_m, dtype=np.float64)

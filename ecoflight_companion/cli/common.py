@@ -129,9 +129,10 @@ def check_keepout(obstacle_map, clearance_m: float, margin_m: float, *,
 
     Example
     -------
-    >>> check_keepout(city, 2.0, 60.0)
+    >>> from ecoflight_companion import maps
+    >>> check_keepout(maps.load("missions/city.npz"), 2.0, 60.0)
     Traceback (most recent call last):
-    InputError: --margin takes metres from 0 to 50, got 60.
+    ecoflight_companion.errors.InputError: --margin takes metres from 0 to 50, got 60.
     """
     check_range(clearance_m, names[0], "metres", 0.0, obstacle_map.ceiling_agl, high_open=True)
     width_m, depth_m, _ = obstacle_map.extent_m

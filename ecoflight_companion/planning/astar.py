@@ -758,9 +758,13 @@ def lattice_search(
 
     Example
     -------
-    >>> r = lattice_search(occ, (0, 0, 5), (20, 30, 5), table)   # doctest: +SKIP
-    >>> r.cells[0].tolist(), r.cells[-1].tolist()                # doctest: +SKIP
-    ([0, 0, 5], [20, 30, 5])
+    >>> from ecoflight_companion import energy, maps
+    >>> from ecoflight_companion.planning.problem import make_problem
+    >>> p = make_problem(maps.load("missions/city.npz"), (4.5, 4.5, 10.5), (126.5, 102.5, 20.5),
+    ...                  energy.energy_model())
+    >>> r = lattice_search(p.occ, p.start_cell, p.goal_cell, p.energy_table(10.0))
+    >>> r.cells[0].tolist(), r.cells[-1].tolist()
+    ([4, 4, 10], [126, 102, 20])
     """
     table = np.ascontiguousarray(np.asarray(cost_table, dtype=np.float64).reshape(-1, 26))
     if table.shape[0] not in (1, occ.nz):

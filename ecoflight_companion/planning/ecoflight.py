@@ -100,9 +100,14 @@ def plan_ecoflight(problem: Problem, speed: float | str = "auto") -> PlanResult:
 
     Example
     -------
-    >>> problem = make_problem(city, (5, 5, 10), (90, 80, 10), energy_model())  # doctest: +SKIP
-    >>> plan_ecoflight(problem).cruise_speed_mps                                  # doctest: +SKIP
-    9.7
+    >>> from ecoflight_companion import maps
+    >>> from ecoflight_companion.energy import energy_model
+    >>> from ecoflight_companion.planning.problem import make_problem
+    >>> problem = make_problem(maps.load("missions/city.npz"), (4.5, 4.5, 10.5),
+    ...                        (126.5, 102.5, 20.5), energy_model())
+    >>> result = plan_ecoflight(problem)
+    >>> round(result.cruise_speed_mps, 1), result.waypoints_after
+    (11.9, 4)
     """
     started = time.perf_counter()
     problem.check_pockets()

@@ -175,8 +175,12 @@ class GoalTree(ResumableSearch):
 
     Example
     -------
-    >>> tree = GoalTree(occ, (90, 80, 10), table)                  # doctest: +SKIP
-    >>> first = tree.path_from((5, 5, 10))                         # a full search
+    >>> from ecoflight_companion import energy, maps
+    >>> from ecoflight_companion.planning.problem import make_problem
+    >>> city = maps.random_city(100, 100, 20, 0.3, seed=1)
+    >>> problem = make_problem(city, (5.5, 5.5, 10.5), (90.5, 80.5, 10.5), energy.energy_model())
+    >>> tree = GoalTree(problem.occ, problem.goal_cell, problem.energy_table(10.0))
+    >>> first = tree.path_from(problem.start_cell)                 # a full search
     >>> again = tree.path_from(tuple(first.cells[40]))             # traced: 0 expansions
     >>> again.expansions, bool(np.array_equal(again.cells, first.cells[40:]))
     (0, True)

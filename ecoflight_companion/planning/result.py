@@ -51,8 +51,11 @@ def flown(model: EnergyModel, waypoints_m: np.ndarray, speed_mps: float, *,
 
     Example
     -------
+    >>> from ecoflight_companion.energy import energy_model
     >>> e, t = flown(energy_model(), np.array([[0, 0, 5], [50, 0, 5]]), 8.0,
-    ...              acceptance_radius_m=2.0)                  # doctest: +SKIP
+    ...              acceptance_radius_m=2.0)
+    >>> round(e), round(t, 1)              # J, s: from hover, 50 m at 8 m/s, to a stop
+    (1754, 11.9)
     """
     points = np.asarray(waypoints_m, dtype=np.float64).reshape(-1, 3)
     if len(points) < 2:
