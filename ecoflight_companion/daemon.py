@@ -68,6 +68,11 @@ from ecoflight_companion.cli.common import (
     ArgumentParser,
     add_keepout_options,
     check_keepout,
+    check_range,
+    check_reserve,
+    check_timeout,
+    check_url,
+    check_wind,
     parse_floats,
     run,
 )
@@ -938,9 +943,6 @@ def _main(argv: Sequence[str] | None) -> int:
         raise InputError(f"refusing to listen on {host}, which is not loopback, without "
                          "--token-file: anyone on that network could fly the vehicle.")
     # Every option, the profile and the wind against it, before the service starts.
-    from ecoflight_companion.cli.common import (check_range, check_reserve, check_timeout,
-                                                check_url, check_wind)
-
     check_timeout(args.timeout)
     check_reserve(args.reserve)
     check_range(args.keep_searches, "--keep-searches", "MB", 0.0, MAX_KEEP_SEARCHES_MB)

@@ -753,20 +753,20 @@ async def repair_interrupted(vehicle: mavlink.Link, directory: Path, *, timeout_
         if intent.flavour != vehicle.flavour:
             continue  # another vehicle's
         held = await vehicle.download_mission()
-        elsewhere = intent.url != vehicle.url
-        if elsewhere and (mavlink.compare_missions(intent.new_items, held, vehicle.flavour)
-                          and mavlink.compare_missions(intent.previous_items, held,
-                                                       vehicle.flavour)):
+        holds_new = not mavlink.compare_missions(intent.new_items, held, vehicle.flavour)
+        holds_previous = not mavlink.compare_missions(intent.previous_items, held,
+                                                      vehicle.flavour)
+        if intent.url != vehicle.url and not (holds_new or holds_previous):
             # Made through another address and this vehicle holds neither of its missions:
             # most likely another vehicle's record. Never put its mission on this one.
             said.append(f"left the record {path} of an upload through {intent.url} alone: "
                         f"the vehicle at {vehicle.url} holds neither of its missions")
             progress(Step("repair", said[-1]))
             continue
-        if not mavlink.compare_missions(intent.new_items, held, vehicle.flavour):
+        if holds_new:
             sentence = (f"an earlier upload was cut short after it completed: the vehicle "
                         f"holds its mission ({intent.new_plan})")
-        elif not mavlink.compare_missions(intent.previous_items, held, vehicle.flavour):
+        elif holds_previous:
             sentence = (f"an earlier upload was cut short before it changed anything: the "
                         f"vehicle holds its previous mission ({intent.previous_plan})")
         else:

@@ -720,12 +720,25 @@ class _Refiner:
                 pinned.add(best[lo])
         return best
 
-    def tidy(self, w: list, pinned: set, budget_j: float) -> tuple[list, bool]:
-        """Drop waypoints closer than the radius to a neighbour (or merge the pair), and
-        collinear ones."""
+    @staticmethod
+    def _sweep(w: list, edit_at) -> tuple[list, bool]:
+        """Each interior waypoint in turn: `edit_at(w, k)` gives the edited list or None;
+        after an edit the corners around it changed, so look again one step back."""
         changed = False
         k = 1
         while k < len(w) - 1:
+            edit = edit_at(w, k)
+            if edit is None:
+                k += 1
+            else:
+                w, changed = edit, True
+                k = max(1, k - 1)
+        return w, changed
+
+    def tidy(self, w: list, pinned: set, budget_j: float) -> tuple[list, bool]:
+        """Drop waypoints closer than the radius to a neighbour (or merge the pair), and
+        collinear ones."""
+        def edit_at(w: list, k: int) -> list | None:
             edit = None
             if self.collinear(w[k - 1], w[k], w[k + 1]):
                 # in line, a pinned waypoint is no corner: it may go too
@@ -743,40 +756,28 @@ class _Refiner:
                                 break
                     if edit is not None:
                         break
-            if edit is not None:
-                w, changed = edit, True
-                k = max(1, k - 1)
-            else:
-                k += 1
-        return w, changed
+            return edit
+
+        return self._sweep(w, edit_at)
 
     def prune(self, w: list, pinned: set) -> tuple[list, bool]:
         """Drop every waypoint that is redundant: without it every rule still holds and the
         flight costs no more (after a polish has moved its neighbours, a corner often is)."""
-        changed = False
-        k = 1
-        while k < len(w) - 1:
-            edit = None
-            if w[k] not in pinned:
-                edit = self.replace(w, k, k, pinned, must_fix=False, budget_j=self.energy(w),
-                                    drop_only=True)
-            if edit is not None:
-                w, changed = edit, True
-                k = max(1, k - 1)
-            else:
-                k += 1
-        return w, changed
+        def edit_at(w: list, k: int) -> list | None:
+            if w[k] in pinned:
+                return None
+            return self.replace(w, k, k, pinned, must_fix=False, budget_j=self.energy(w),
+                                drop_only=True)
+
+        return self._sweep(w, edit_at)
 
     def repair(self, w: list, pinned: set) -> tuple[list, bool]:
         """Drop or move every corner whose cut chord breaks the distance rule: the corner
         itself, else one of its neighbours (so that it turns less or elsewhere), else the
         corner and a neighbour merged into one."""
-        changed = False
-        k = 1
-        while k < len(w) - 1:
+        def edit_at(w: list, k: int) -> list | None:
             if self.chord_ok(w[k - 1], w[k], w[k + 1]):
-                k += 1
-                continue
+                return None
             corner = w[k]
             edit = self.replace(w, k, k, pinned, must_fix=True, budget_j=math.inf)
             for lo, hi in ((k - 1, k - 1), (k + 1, k + 1), (k - 1, k), (k, k + 1)):
@@ -786,12 +787,9 @@ class _Refiner:
                     must = (corner,) if not lo <= k <= hi else ()
                     edit = self.replace(w, lo, hi, pinned, must_fix=True, budget_j=math.inf,
                                         must_pass=must)
-            if edit is None:
-                k += 1
-                continue
-            w, changed = edit, True
-            k = max(1, k - 1)  # the corners around the edit changed: look again
-        return w, changed
+            return edit
+
+        return self._sweep(w, edit_at)
 
     def polish(self, w: list, pinned: set, local_energy_j=None) -> tuple[list, bool]:
         """Move corners to neighbouring voxel centres while the flight gets cheaper.
