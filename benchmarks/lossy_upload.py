@@ -36,7 +36,7 @@ from tqdm import tqdm
 ROOT = Path(__file__).resolve().parents[1]
 
 from ecoflight_companion import maps  # noqa: E402
-from ecoflight_companion.missionfiles import read_plan  # noqa: E402
+from ecoflight_companion.vehicle.mission_files import read_plan  # noqa: E402
 from sitl_mock import Item, MockAutopilot, free_udp_port  # noqa: E402
 from sitl_mock.mission_client import MissionClient, same_mission  # noqa: E402
 

@@ -159,7 +159,7 @@ def _ref_search(min_free, max_free, nz, table, moves, vertices, start, goal, g, 
 
 def reference_search(occ, start, goal, table):
     """(cost, expansions) of the reference A* (see the module docstring)."""
-    from ecoflight_companion.lattice import MOVES
+    from ecoflight_companion.planning.lattice import MOVES
     from ecoflight_companion.planning.astar import _fresh_pages, heuristic_vertices
 
     table = np.ascontiguousarray(np.asarray(table, dtype=np.float64).reshape(-1, 26))
@@ -202,7 +202,7 @@ def real_map(name: str):
         label = "make_city 2 km, towers 150 m"
     else:
         try:
-            from ecoflight_companion import geoimport
+            from ecoflight_companion.maps import geoimport
             data = geoimport.read_geojson(
                 os.path.join(REPO, "tests", "data", "malmo_mollan_buildings.geojson"))
             city, _ = geoimport.geojson_to_map(data, name="malmo")
@@ -229,6 +229,7 @@ def real_map(name: str):
 def run_case(case, repeats: int, variant: str, baseline: str | None) -> dict | None:
     from ecoflight_companion import energy, maps
     from ecoflight_companion.planning import plan, problem
+    from ecoflight_companion.planning.costs import edge_cost_table
     from ecoflight_companion.planning.astar import lattice_search
 
     if variant == "old":
@@ -248,7 +249,7 @@ def run_case(case, repeats: int, variant: str, baseline: str | None) -> dict | N
         pairs = corner_pairs(occ, repeats * 3, seed=1)
     nz = occ.nz
     model = energy.energy_model()
-    table = model.edge_cost_table(city.resolution, city.vertical_resolution,
+    table = edge_cost_table(model, city.resolution, city.vertical_resolution,
                                   energy.best_cruise_speed_mps(model))
     lattice_search(occ, (0, 0, nz - 1), (1, 1, nz - 1), table)  # load the compiled core
     if variant != "ref":  # and everything plan() compiles (waypoints, energy), on a small map
@@ -384,10 +385,11 @@ def compile_seconds() -> dict:
         "t0 = time.perf_counter()\n"
         "from ecoflight_companion import maps, energy\n"
         "from ecoflight_companion.planning.astar import lattice_search\n"
-        "from ecoflight_companion.waypoints import segment_is_clear\n"
+        "from ecoflight_companion.planning.costs import edge_cost_table\n"
+        "from ecoflight_companion.planning.waypoints import segment_is_clear\n"
         "city = maps.ObstacleMap(np.zeros((8, 8), np.float32), 1.0, ceiling_agl=8.0)\n"
         "occ = maps.occupancy(city)\n"
-        "table = energy.energy_model().edge_cost_table(1.0, 1.0, 8.0)\n"
+        "table = edge_cost_table(energy.energy_model(), 1.0, 1.0, 8.0)\n"
         "t1 = time.perf_counter(); lattice_search(occ, (0, 0, 3), (7, 7, 3), table)\n"
         "segment_is_clear(occ, (0, 0, 3), (7, 7, 3)); t2 = time.perf_counter()\n"
         "lattice_search(occ, (0, 0, 3), (7, 7, 3), table); t3 = time.perf_counter()\n"

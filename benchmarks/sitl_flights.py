@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT / "tests" / "sitl"))
 
 from autopilots import CITY, STARTERS, home_of, missing  # noqa: E402
 
-from ecoflight_companion import pipeline  # noqa: E402
+from ecoflight_companion.service import pipeline  # noqa: E402
 from ecoflight_companion.errors import EcoFlightError  # noqa: E402
 
 PROFILES = {"ardupilot": "arducopter-sitl", "px4": "px4-sih"}

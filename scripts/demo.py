@@ -25,7 +25,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ecoflight_companion import maps  # noqa: E402
-from ecoflight_companion.missionfiles import read_plan  # noqa: E402
+from ecoflight_companion.vehicle.mission_files import read_plan  # noqa: E402
 from sitl_mock import free_udp_port  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -19,7 +19,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from ecoflight_companion import energy, maps
-from ecoflight_companion.lattice import MOVES
+from ecoflight_companion.planning.lattice import MOVES
 from ecoflight_companion.planning import astar
 from ecoflight_companion.planning.astar import (
     group_corrections,
@@ -28,6 +28,7 @@ from ecoflight_companion.planning.astar import (
     integer_octant_vertices,
     lattice_search,
 )
+from ecoflight_companion.planning.costs import edge_cost_table
 
 MODELS = {name: energy.energy_model(name) for name in ("rotorcraft", "paper")}
 WINDS = [None, (3.0, -2.0), energy.Wind(4.0, 1.5, reference_height_m=5.0, shear_exponent=0.3)]
@@ -171,7 +172,7 @@ def random_cases(count, seed):
         start, goal = cells[rng.choice(len(cells), 2, replace=False)]
         model = MODELS[("rotorcraft", "paper")[made % 2]]
         wind = WINDS[(made // 2) % 3]
-        table = model.edge_cost_table(1.0, 1.0, float(rng.uniform(2.0, 12.0)), wind, nz=occ.nz)
+        table = edge_cost_table(model, 1.0, 1.0, float(rng.uniform(2.0, 12.0)), wind, nz=occ.nz)
         table = np.asarray(table).reshape(-1, 26)
         if not np.isfinite(dijkstra_cost(occ, table, start, goal)):
             continue
@@ -206,7 +207,7 @@ def test_a_city_of_random_blocks_costs_what_dijkstra_says():
     start = (1, 1, int(low[1, 1]) + 1)
     goal = (38, 34, int(low[34, 38]) + 1)
     for wind in WINDS:
-        table = MODELS["rotorcraft"].edge_cost_table(1.0, 1.0, 9.0, wind, nz=occ.nz)
+        table = edge_cost_table(MODELS["rotorcraft"], 1.0, 1.0, 9.0, wind, nz=occ.nz)
         expected = dijkstra_cost(occ, table, start, goal)
         assert np.isfinite(expected)
         assert lattice_search(occ, start, goal, table).cost == pytest.approx(expected, rel=1e-9)
@@ -245,7 +246,7 @@ def test_open_map_expands_one_node_per_cell():
     for name in ("rotorcraft", "paper"):
         for wind in (None, (3.0, -2.0)):
             for speed in (3.0, 8.0, 12.0):
-                table = MODELS[name].edge_cost_table(1.0, 1.0, speed, wind)
+                table = edge_cost_table(MODELS[name], 1.0, 1.0, speed, wind)
                 vertices = heuristic_vertices(table)
                 for _ in range(12):
                     start = (int(rng.integers(60)), int(rng.integers(40)), int(rng.integers(12)))
@@ -259,7 +260,7 @@ def test_open_map_expands_one_node_per_cell():
 
 def test_the_issue_open_map_58_cells():
     occ = open_map()
-    table = MODELS["rotorcraft"].edge_cost_table(
+    table = edge_cost_table(MODELS["rotorcraft"], 
         1.0, 1.0, energy.best_cruise_speed_mps(MODELS["rotorcraft"]))
     found = lattice_search(occ, (0, 0, 5), (57, 39, 6), table)
     assert len(found.cells) == 58 and found.expansions == 58
@@ -291,7 +292,7 @@ def test_the_path_is_a_function_of_the_order_not_of_the_heap():
 def test_open_map_ties_pick_one_path_among_many():
     """Level flight along a diagonal band: many equal-cost paths, always the same one."""
     occ = open_map()
-    table = MODELS["paper"].edge_cost_table(1.0, 1.0, 6.0)
+    table = edge_cost_table(MODELS["paper"], 1.0, 1.0, 6.0)
     paths = {lattice_search(occ, (2, 3, 4), (50, 20, 4), table).cells.tobytes() for _ in range(3)}
     assert len(paths) == 1
 
@@ -321,7 +322,7 @@ def test_integer_heuristic_is_the_lp_bound_and_exactly_consistent():
 
 
 def test_quantised_costs_are_exact_and_monotone():
-    table = MODELS["rotorcraft"].edge_cost_table(1.0, 1.0, 7.0, WINDS[2], nz=10)
+    table = edge_cost_table(MODELS["rotorcraft"], 1.0, 1.0, 7.0, WINDS[2], nz=10)
     q = integer_costs(table)
     assert q.dtype == np.int64 and np.all(q % 12 == 0) and q.max() == 12 * 2**astar.COST_BITS
     order = np.argsort(table, axis=None, kind="stable")
@@ -333,7 +334,7 @@ def test_quantised_costs_are_exact_and_monotone():
 
 def test_a_g_score_near_overflow_reruns_at_lower_precision(monkeypatch):
     occ = open_map()
-    table = MODELS["paper"].edge_cost_table(1.0, 1.0, 6.0, (2.0, 1.0))
+    table = edge_cost_table(MODELS["paper"], 1.0, 1.0, 6.0, (2.0, 1.0))
     normal = lattice_search(occ, (1, 2, 3), (55, 37, 9), table)
     calls = []
     search_box = astar._search_box
@@ -351,9 +352,9 @@ def test_a_g_score_near_overflow_reruns_at_lower_precision(monkeypatch):
 
 def test_group_corrections_are_admissible_and_exactly_consistent():
     rng = np.random.default_rng(8)
-    tables = [MODELS["rotorcraft"].edge_cost_table(1.0, 1.0, 8.0),
-              MODELS["rotorcraft"].edge_cost_table(1.0, 1.0, 3.0, (3.0, -2.0)),
-              MODELS["paper"].edge_cost_table(1.0, 1.0, 10.0, WINDS[2], nz=10),
+    tables = [edge_cost_table(MODELS["rotorcraft"], 1.0, 1.0, 8.0),
+              edge_cost_table(MODELS["rotorcraft"], 1.0, 1.0, 3.0, (3.0, -2.0)),
+              edge_cost_table(MODELS["paper"], 1.0, 1.0, 10.0, WINDS[2], nz=10),
               rng.uniform(0.3, 4.0, 26)]
     corrected = 0
     for table in tables:

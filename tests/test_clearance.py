@@ -17,7 +17,7 @@ import pytest
 
 from ecoflight_companion import energy, maps
 from ecoflight_companion.planning import ALGORITHMS, make_problem, plan
-from ecoflight_companion.waypoints import (
+from ecoflight_companion.planning.waypoints import (
     COLLINEAR_DEG,
     corner_chord,
     is_collinear,
@@ -248,7 +248,7 @@ def test_keepout_agrees_with_the_judge_on_random_segments():
 
 def test_every_lattice_move_keeps_the_clearance_by_distance():
     """What the simplifier relies on: a legal lattice move passes the distance rule."""
-    from ecoflight_companion.lattice import MOVES
+    from ecoflight_companion.planning.lattice import MOVES
 
     rng = np.random.default_rng(3)
     for trial, (res, vres, margin, clearance) in enumerate(
@@ -523,7 +523,7 @@ def test_the_mocks_flown_track_keeps_the_margin_and_clearance(city, city_boxes, 
 
     import pymap3d
 
-    from ecoflight_companion import pipeline
+    from ecoflight_companion.service import pipeline
     from sitl_mock import MockAutopilot, free_udp_port
 
     home = pymap3d.enu2geodetic(*FLOWN_HOME_M, 0.0, *city.origin)

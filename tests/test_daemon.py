@@ -24,14 +24,20 @@ import numpy as np
 import pymap3d
 import pytest
 
-from ecoflight_companion import daemon, link, maps, pipeline
-from ecoflight_companion.daemon_api import OPENAPI, BadRequest, make_app, parse_goal
-from ecoflight_companion.daemon_state import StateDir, write_json_atomic
+from ecoflight_companion import maps
+
+from ecoflight_companion.service import daemon
+
+from ecoflight_companion.vehicle import link
+
+from ecoflight_companion.service import pipeline
+from ecoflight_companion.service.api import OPENAPI, BadRequest, make_app, parse_goal
+from ecoflight_companion.service.state import StateDir, write_json_atomic
 from ecoflight_companion.energy import default_profile, shipped_profile_path
 from ecoflight_companion.errors import InputError
-from ecoflight_companion.mission import MissionItem
-from ecoflight_companion.missionfiles import parse_plan
-from ecoflight_companion.vehicle_limits import PX4_PARAMS
+from ecoflight_companion.vehicle.mission import MissionItem
+from ecoflight_companion.vehicle.mission_files import parse_plan
+from ecoflight_companion.energy.vehicle_limits import PX4_PARAMS
 from sitl_mock import DEFAULT_HOME, MockAutopilot, free_udp_port
 
 HOME_LOCAL_M = (20.0, 20.0)  # where the mock's home lies in the test map
@@ -82,7 +88,7 @@ class Daemon:
         self.base = f"http://127.0.0.1:{self.port}"
         self.state_dir = state_dir or tmp / "state"
         self.map_path = tmp / "city.npz"
-        self.args = [sys.executable, "-m", "ecoflight_companion.daemon", "--connect", url,
+        self.args = [sys.executable, "-m", "ecoflight_companion.service.daemon", "--connect", url,
                      "--map", str(self.map_path), "--listen", f"127.0.0.1:{self.port}",
                      "--state-dir", str(self.state_dir), "--timeout", "5", *extra]
         self.log = open(tmp / f"daemon-{self.port}.log", "w")

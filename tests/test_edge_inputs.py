@@ -24,15 +24,19 @@ import numpy as np
 import pytest
 from aiohttp.test_utils import TestServer
 
-from ecoflight_companion import daemon, maps, pipeline
+from ecoflight_companion import maps
+
+from ecoflight_companion.service import daemon
+
+from ecoflight_companion.service import pipeline
 from ecoflight_companion.cli import map as map_cli
 from ecoflight_companion.cli import plan as plan_cli
 from ecoflight_companion.cli import upload as upload_cli
 from ecoflight_companion.cli.common import TIMEOUT_RANGE_S
-from ecoflight_companion.daemon_api import MAX_BODY_BYTES, make_app
+from ecoflight_companion.service.api import MAX_BODY_BYTES, make_app
 from ecoflight_companion.energy import _FIELDS, default_profile, load_profile, shipped_profile_path
 from ecoflight_companion.errors import MapError, ProfileError
-from ecoflight_companion.link import Battery, VehicleState
+from ecoflight_companion.vehicle.link import Battery, VehicleState
 from sitl_mock import free_udp_port
 
 pytestmark = pytest.mark.usefixtures("no_stray_processes")

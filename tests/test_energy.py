@@ -6,8 +6,6 @@ from importlib import resources
 
 import numpy as np
 import pytest
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from ecoflight_companion.energy import (
     G_MPS2,
@@ -19,14 +17,14 @@ from ecoflight_companion.energy import (
     battery_check,
     best_cruise_speed_mps,
     default_profile,
-    energy_lower_bound,
     energy_model,
     load_profile,
     max_endurance_speed_mps,
     path_best_speed_mps,
 )
 from ecoflight_companion.errors import InputError, InsufficientBattery, ProfileError
-from ecoflight_companion.lattice import MOVES, move_vectors_m
+from ecoflight_companion.planning.lattice import MOVES, move_vectors_m
+from ecoflight_companion.planning.costs import edge_cost_table
 
 MODEL_NAMES = ("paper", "rotorcraft")
 IRIS_TOML = (resources.files("ecoflight_companion") / "profiles" / "iris.toml").read_text()
@@ -285,7 +283,7 @@ def test_rotorcraft_path_charges_starts_and_corners_not_straight_joins(rotor):
 def test_edge_cost_table_is_the_segment_energy_of_each_move(name):
     model = energy_model(name)
     wind = (3.0, -1.0)
-    table = model.edge_cost_table(2.0, 1.5, 10.0, wind)
+    table = edge_cost_table(model, 2.0, 1.5, 10.0, wind)
     assert table.shape == (26,) and table.dtype == np.float64
     assert np.all(table > 0)
     start = np.array([0.0, 0.0, 0.75])
@@ -303,7 +301,7 @@ def test_edge_cost_table_varies_with_height_in_sheared_wind(name):
     model = energy_model(name)
     wind = Wind(-6.0, 0.0, reference_height_m=10.0, shear_exponent=0.3)
     nz, vres = 12, 2.0
-    table = model.edge_cost_table(1.0, vres, 5.0, wind, nz=nz)
+    table = edge_cost_table(model, 1.0, vres, 5.0, wind, nz=nz)
     assert table.shape == (nz, 26) and np.all(table > 0)
     for iz in (0, 5, nz - 1):
         start = np.array([3.0, 4.0, (iz + 0.5) * vres])
@@ -314,44 +312,7 @@ def test_edge_cost_table_varies_with_height_in_sheared_wind(name):
     east = int(np.flatnonzero((MOVES == (1, 0, 0)).all(axis=1))[0])
     assert np.all(np.diff(table[:, east]) > 0)  # stronger head wind higher up
     with pytest.raises(InputError, match="needs the number of layers"):
-        model.edge_cost_table(1.0, vres, 5.0, wind)
-
-
-def _lattice_distances(table, n, goal):
-    """Exact least lattice-path energy from every node of an open n^3 box to `goal` (Dijkstra)."""
-    nz_table = table.reshape(-1, 26)
-    idx = np.arange(n**3).reshape(n, n, n)  # [ix, iy, iz]
-    rows, cols, costs = [], [], []
-    grid = np.stack(np.meshgrid(*(np.arange(n),) * 3, indexing="ij"), axis=-1).reshape(-1, 3)
-    for k, move in enumerate(MOVES.astype(int)):
-        nxt = grid + move
-        ok = np.all((nxt >= 0) & (nxt < n), axis=1)
-        layer = np.minimum(grid[ok, 2], len(nz_table) - 1)
-        rows.append(idx[tuple(grid[ok].T)])
-        cols.append(idx[tuple(nxt[ok].T)])
-        costs.append(nz_table[layer, k])
-    graph = coo_matrix((np.concatenate(costs), (np.concatenate(rows), np.concatenate(cols))),
-                       shape=(n**3, n**3)).tocsr()
-    # distances *to* the goal: run Dijkstra from the goal on the reversed graph
-    return grid, dijkstra(graph.T, indices=idx[goal])
-
-
-@pytest.mark.parametrize("name", MODEL_NAMES)
-@pytest.mark.parametrize("wind", [(0.0, 0.0), (5.0, 2.0), Wind(-4.0, 3.0, 10.0, 0.3)])
-def test_lower_bound_is_admissible_on_the_lattice(name, wind):
-    model = energy_model(name)
-    n, res, vres = 7, 2.0, 1.0
-    table = model.edge_cost_table(res, vres, 6.0, wind, nz=n)
-    bound = energy_lower_bound(table, res, vres)
-    assert bound.horizontal_j_per_m > 0 and bound.climb_j_per_m > 0
-    moves = move_vectors_m(res, vres)
-    assert np.all(table.reshape(-1, 26) >= bound.energy_j(*moves.T) * (1 - 1e-12))
-    goal = (5, 2, 4)
-    grid, distance = _lattice_distances(table, n, goal)
-    delta = (np.array(goal) - grid) * (res, res, vres)
-    heuristic = bound.energy_j(*delta.T)
-    assert np.all(heuristic <= distance * (1 + 1e-12))
-    assert heuristic.max() > 0.5 * distance.max()  # and it is not trivially small
+        edge_cost_table(model, 1.0, vres, 5.0, wind)
 
 
 # --------------------------------------------------------------------------- speeds
@@ -443,7 +404,7 @@ def test_model_names_and_bad_inputs(rotor):
     with pytest.raises(InputError, match="2 given for 3 legs"):
         rotor.path_energy_j(np.zeros((4, 3)), [5.0, 6.0])
     with pytest.raises(InputError, match="resolution_m = -1"):
-        rotor.edge_cost_table(-1.0, 1.0, 5.0)
+        edge_cost_table(rotor, -1.0, 1.0, 5.0)
     assert rotor.segment_energy_j((1, 2, 3), (1, 2, 3), 5.0) == 0.0
 
 

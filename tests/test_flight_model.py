@@ -12,8 +12,8 @@ import math
 import pytest
 
 from ecoflight_companion.energy import G_MPS2, energy_model, load_profile
-from ecoflight_companion.flight_model import TOUCHDOWN_S, corner_speed_mps, mission_flight
-from ecoflight_companion.vehicle_limits import (
+from ecoflight_companion.energy.flight_model import TOUCHDOWN_S, corner_speed_mps, mission_flight
+from ecoflight_companion.energy.vehicle_limits import (
     VehicleLimits,
     ardupilot_limits,
     limited_profile,

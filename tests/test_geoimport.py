@@ -12,7 +12,9 @@ import rasterio
 import shapely
 import shapely.geometry
 
-from ecoflight_companion import geoimport, maps
+from ecoflight_companion import maps
+
+from ecoflight_companion.maps import geoimport
 from ecoflight_companion.cli.map import main as map_main
 from ecoflight_companion.errors import InputError, MapError, PlanInputError
 
@@ -403,8 +405,9 @@ def test_real_openstreetmap_extract_plans_and_uploads_to_the_mock_end_to_end(
         tmp_path, capsys, mock_factory):
     """The real extract, through `ecoflight-map from-geojson` and the real pipeline, to the
     mock over MAVSDK: from open ground at the south-west corner across the campus."""
-    from ecoflight_companion import link, pipeline
-    from ecoflight_companion.missionfiles import read_plan
+    from ecoflight_companion.vehicle import link
+    from ecoflight_companion.service import pipeline
+    from ecoflight_companion.vehicle.mission_files import read_plan
 
     out = tmp_path / "urfu.npz"
     assert map_main(["from-geojson", str(DATA / "urfu_buildings.geojson"), "--resolution", "2",

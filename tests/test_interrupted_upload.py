@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from ecoflight_companion import link
-from ecoflight_companion.upload_intent import Intent, intent_path, pending_intents, write_intent
+from ecoflight_companion.vehicle import link
+from ecoflight_companion.vehicle.upload_intent import Intent, intent_path, pending_intents, write_intent
 from sitl_mock import MockAutopilot, free_udp_port
 
 from test_upload import city, held, hold, home_at, previous_mission  # noqa: F401  (a fixture)

@@ -6,9 +6,9 @@ import time
 
 import pytest
 
-from ecoflight_companion import link
+from ecoflight_companion.vehicle import link
 from ecoflight_companion.errors import LinkError
-from ecoflight_companion.mission import MissionItem
+from ecoflight_companion.vehicle.mission import MissionItem
 from sitl_mock import free_udp_port
 
 NAN = float("nan")

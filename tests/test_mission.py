@@ -1,4 +1,4 @@
-"""Waypoints -> MAVLink mission items (ecoflight_companion.mission)."""
+"""Waypoints -> MAVLink mission items (ecoflight_companion.vehicle.mission)."""
 
 import math
 
@@ -10,7 +10,7 @@ from pymavlink import mavutil
 from ecoflight_companion import maps
 from ecoflight_companion.errors import MissionError
 from ecoflight_companion.maps import ObstacleMap
-from ecoflight_companion.mission import (
+from ecoflight_companion.vehicle.mission import (
     DEFAULT_MAX_ITEMS,
     Mission,
     MissionItem,

@@ -1,4 +1,4 @@
-""".plan and .waypoints files (ecoflight_companion.missionfiles), read back by the real readers."""
+""".plan and .waypoints files (ecoflight_companion.vehicle.mission_files), read back by the real readers."""
 
 import dataclasses
 import datetime
@@ -15,8 +15,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from test_mission import SPEED_MPS, WAYPOINTS, city, home  # noqa: F401, F811 (a fixture)
 
 from ecoflight_companion.errors import MissionError
-from ecoflight_companion.mission import MISSION_ITEM_FIELDS, MissionItem, build_mission, home_item
-from ecoflight_companion.missionfiles import (
+from ecoflight_companion.vehicle.mission import MISSION_ITEM_FIELDS, MissionItem, build_mission, home_item
+from ecoflight_companion.vehicle.mission_files import (
     default_mission_path,
     goal_text,
     mission_file_names,
@@ -418,7 +418,7 @@ def test_reserve_creates_the_file_so_two_runs_never_share_a_name(tmp_path, missi
 
 
 def test_output_paths_keep_the_dots_of_out_and_of_the_goal(tmp_path):
-    from ecoflight_companion.pipeline import UploadRequest, output_paths
+    from ecoflight_companion.service.pipeline import UploadRequest, output_paths
 
     named = output_paths(UploadRequest("maps/city.npz", (574.5, 574.5, 30),
                                        out=tmp_path / "route_v1.2.plan"))

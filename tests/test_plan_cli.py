@@ -145,7 +145,7 @@ def test_out_writes_missions_that_the_real_readers_open_and_never_overwrites(
         capsys, georeferenced_file, tmp_path):
     from pymavlink import mavutil, mavwp
 
-    from ecoflight_companion.missionfiles import read_plan
+    from ecoflight_companion.vehicle.mission_files import read_plan
 
     common = ("--map", georeferenced_file, "--start", "2.5,20.5,4.5", "--goal", "57.5,20.5,4.5")
     code, out, _ = run_main(capsys, *common, "--out", tmp_path)

@@ -8,7 +8,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from ecoflight_companion import energy, maps
 from ecoflight_companion.errors import NoPathError, PlanInputError
-from ecoflight_companion.lattice import MOVES
+from ecoflight_companion.planning.lattice import MOVES
 from ecoflight_companion.planning import ALGORITHMS, plan
 from ecoflight_companion.planning.astar import (
     heuristic_vertices,
@@ -19,7 +19,8 @@ from ecoflight_companion.planning.baselines import lattice_line
 from ecoflight_companion.planning.ecoflight import GAP_TOLERANCE, speed_gap_bound
 from ecoflight_companion.planning.problem import make_problem, path_cost
 from ecoflight_companion.planning.result import flown
-from ecoflight_companion.waypoints import keepout, segment_is_clear
+from ecoflight_companion.planning.waypoints import keepout, segment_is_clear
+from ecoflight_companion.planning.costs import edge_cost_table
 
 MODELS = {name: energy.energy_model(name) for name in ("rotorcraft", "paper")}
 WINDS = [None, (3.0, -2.0), energy.Wind(4.0, 1.5, reference_height_m=5.0, shear_exponent=0.3)]
@@ -101,7 +102,7 @@ def small_cases(count, seed=0):
         model = MODELS[("rotorcraft", "paper")[made % 2]]
         wind = WINDS[(made // 2) % 3]
         speed = float(rng.uniform(2.0, 12.0))
-        table = model.edge_cost_table(1.0, 1.0, speed, wind, nz=occ.nz)
+        table = edge_cost_table(model, 1.0, 1.0, speed, wind, nz=occ.nz)
         expected = reference_cost(occ, table, start, goal)
         if not np.isfinite(expected):
             continue
@@ -212,7 +213,7 @@ def test_rise_traverse_climbs_vertically_first():
 def test_a_box_keeps_the_search_inside():
     city = maps.random_city(30, 30, 12, 0.3, seed=4)
     occ = maps.occupancy(city, clearance_m=1.0, margin_m=0.0)
-    table = MODELS["paper"].edge_cost_table(1.0, 1.0, 3.0)
+    table = edge_cost_table(MODELS["paper"], 1.0, 1.0, 3.0)
     free = free_voxels(occ)
     inside = free[(free[:, 0] >= 5) & (free[:, 0] < 20) & (free[:, 1] >= 5) & (free[:, 1] < 20)]
     box = (5, 20, 5, 20, 0, 12)
@@ -361,7 +362,7 @@ def test_the_speed_gap_bound_is_certified_and_small_without_wind():
 
 
 def test_leg_table_prices_a_climb_as_spread_over_a_leg():
-    from ecoflight_companion.lattice import MOVES
+    from ecoflight_companion.planning.lattice import MOVES
     from ecoflight_companion.planning.candidates import leg_table
 
     city = open_sky(maps.random_city(20, 20, 12, 0.3, seed=3))

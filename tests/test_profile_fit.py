@@ -15,7 +15,7 @@ import pytest
 from pymavlink import mavutil
 
 from ecoflight_companion.energy import RotorcraftModel, load_profile
-from ecoflight_companion.profile_fit import fit_profile, read_tlog
+from ecoflight_companion.energy.profile_fit import fit_profile, read_tlog
 
 LOG = Path(__file__).parent / "data" / "arducopter-sitl-fit.tlog"
 PROGRAM = [sys.executable, "-m", "ecoflight_companion.cli.profile"]

@@ -13,11 +13,12 @@ import numpy as np
 import pytest
 
 from ecoflight_companion import energy, maps, planning
-from ecoflight_companion.lattice import MOVES
+from ecoflight_companion.planning.lattice import MOVES
 from ecoflight_companion.planning import replan
 from ecoflight_companion.planning.astar import integer_costs, lattice_search
 from ecoflight_companion.planning.problem import make_problem
 from ecoflight_companion.planning.replan import GoalTree, reversed_costs
+from ecoflight_companion.planning.costs import edge_cost_table
 from test_planning import free_voxels, low_point, reference_cost
 
 SHEARED = energy.Wind(4.0, 1.5, reference_height_m=5.0, shear_exponent=0.3)
@@ -40,7 +41,7 @@ def assert_legal(occ, cells, start, goal):
 
 
 def test_reversed_costs_look_up_the_forward_move_at_the_layer_it_leaves():
-    table = energy.energy_model("paper").edge_cost_table(1.0, 1.0, 6.0, SHEARED, nz=9)
+    table = edge_cost_table(energy.energy_model("paper"), 1.0, 1.0, 6.0, SHEARED, nz=9)
     forward = integer_costs(table)
     back = reversed_costs(forward)
     for iz in range(1, 8):
@@ -60,7 +61,7 @@ def test_tree_costs_what_dijkstra_says_from_any_start(seed):
         occ = maps.occupancy(city, clearance_m=1.0, margin_m=0.0)
         free = free_voxels(occ)
         wind = (None, (3.0, -2.0), SHEARED)[case % 3]
-        table = models[case % 2].edge_cost_table(1.0, 1.0, float(rng.uniform(3.0, 11.0)), wind,
+        table = edge_cost_table(models[case % 2], 1.0, 1.0, float(rng.uniform(3.0, 11.0)), wind,
                                                  nz=occ.nz)
         goal = tuple(free[rng.integers(len(free))])
         tree = GoalTree(occ, goal, table)
@@ -93,7 +94,7 @@ def city():
 def test_on_the_city_a_replan_costs_a_fresh_search_with_far_fewer_expansions(city):
     occ = maps.occupancy(city)
     model = energy.energy_model()
-    table = model.edge_cost_table(1.0, 1.0, 11.4, (2.0, -1.0), nz=occ.nz)
+    table = edge_cost_table(model, 1.0, 1.0, 11.4, (2.0, -1.0), nz=occ.nz)
     start, goal = (5, 5, 10), (590, 590, 30)
     tree = GoalTree(occ, goal, table)
     first = tree.path_from(start)
@@ -159,7 +160,7 @@ def test_a_search_stopped_and_resumed_pops_as_one_never_stopped():
         occ = maps.occupancy(city, clearance_m=1.0, margin_m=0.0)
         free = free_voxels(occ)
         start, goal = tuple(free[0]), tuple(free[-1])
-        table = energy.energy_model().edge_cost_table(1.0, 1.0, 9.0, (2.0, 1.0), nz=occ.nz)
+        table = edge_cost_table(energy.energy_model(), 1.0, 1.0, 9.0, (2.0, 1.0), nz=occ.nz)
         whole = lattice_search(occ, start, goal, table)
         if not whole.found:
             continue
@@ -183,7 +184,7 @@ def test_the_race_costs_what_dijkstra_says(seed):
                                 footprint_cells=(1, 3))
         occ = maps.occupancy(city, clearance_m=1.0, margin_m=0.0)
         free = free_voxels(occ)
-        table = energy.energy_model().edge_cost_table(1.0, 1.0, 7.0, SHEARED, nz=occ.nz)
+        table = edge_cost_table(energy.energy_model(), 1.0, 1.0, 7.0, SHEARED, nz=occ.nz)
         goal = tuple(free[rng.integers(len(free))])
         tree = GoalTree(occ, goal, table)
         for _ in range(5):

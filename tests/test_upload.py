@@ -10,11 +10,15 @@ import pytest
 from pymavlink import mavwp
 from pymavlink.dialects.v20 import common as mav
 
-from ecoflight_companion import link, maps, pipeline
+from ecoflight_companion import maps
+
+from ecoflight_companion.vehicle import link
+
+from ecoflight_companion.service import pipeline
 from ecoflight_companion.cli.upload import main
 from ecoflight_companion.errors import LinkError
-from ecoflight_companion.mission import MISSION_ITEM_FIELDS, MissionItem, to_dege7
-from ecoflight_companion.missionfiles import read_plan
+from ecoflight_companion.vehicle.mission import MISSION_ITEM_FIELDS, MissionItem, to_dege7
+from ecoflight_companion.vehicle.mission_files import read_plan
 from sitl_mock import Faults, free_udp_port
 
 ORIGIN = (47.3970000, 8.5450000, 488.0)

@@ -5,10 +5,10 @@ from fractions import Fraction
 import numpy as np
 
 from ecoflight_companion import energy, maps
-from ecoflight_companion.lattice import MOVES
+from ecoflight_companion.planning.lattice import MOVES
 from ecoflight_companion.planning import make_problem
 from ecoflight_companion.planning.astar import lattice_search
-from ecoflight_companion.waypoints import (
+from ecoflight_companion.planning.waypoints import (
     corner_chord,
     flight_cells,
     is_collinear,

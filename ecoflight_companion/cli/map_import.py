@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import argparse
 
-from ecoflight_companion import geoimport, maps
+from ecoflight_companion import maps
+
+from ecoflight_companion.maps import geoimport
 from ecoflight_companion.cli.common import check_range, parse_floats
 from ecoflight_companion.cli.map import Handler, check_grid_options, subcommand
 from ecoflight_companion.maps import DEFAULT_CEILING_AGL_M

@@ -32,8 +32,8 @@ from ecoflight_companion.cli.common import (
     run,
 )
 from ecoflight_companion.errors import InputError, MissionError
-from ecoflight_companion.mission import ENDINGS, FLAVOURS
-from ecoflight_companion.missionfiles import reserve_mission_path, write_mission_file
+from ecoflight_companion.vehicle.mission import ENDINGS, FLAVOURS
+from ecoflight_companion.vehicle.mission_files import reserve_mission_path, write_mission_file
 from ecoflight_companion.planning import ALGORITHMS, PlanResult, check_speed, plan
 
 EXIT_CODES = """exit status:
@@ -87,7 +87,7 @@ def write_mission(city: maps.ObstacleMap, map_path: str, model: energy.EnergyMod
     """Write `result` as a mission taking off from the ground under its start; a
     directory --out gets a fresh name from the map and `goal` as given."""
     # The pipeline pulls in MAVSDK: only when a mission is asked for.
-    from ecoflight_companion.pipeline import mission_for_plan
+    from ecoflight_companion.service.pipeline import mission_for_plan
 
     if result.is_bound:
         raise InputError("--out: the direct path ignores obstacles and is never a mission; "

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from ecoflight_companion.cli.common import ArgumentParser, InputError, run
 from ecoflight_companion.energy import load_profile
-from ecoflight_companion.profile_fit import (
+from ecoflight_companion.energy.profile_fit import (
     FITTED,
     ProfileFit,
     fit_profile,

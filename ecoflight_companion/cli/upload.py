@@ -11,7 +11,9 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from ecoflight_companion import maps, pipeline
+from ecoflight_companion import maps
+
+from ecoflight_companion.service import pipeline
 from ecoflight_companion.cli.common import (
     PROFILE_HELP,
     TIMEOUT_RANGE_S,
@@ -29,9 +31,9 @@ from ecoflight_companion.cli.common import (
 )
 from ecoflight_companion.energy import default_profile, energy_model, load_profile
 from ecoflight_companion.errors import MapError, MissionError, PlanInputError
-from ecoflight_companion.link import DEFAULT_URL
-from ecoflight_companion.mission import ENDINGS
-from ecoflight_companion.missionfiles import mission_file_names
+from ecoflight_companion.vehicle.link import DEFAULT_URL
+from ecoflight_companion.vehicle.mission import ENDINGS
+from ecoflight_companion.vehicle.mission_files import mission_file_names
 from ecoflight_companion.planning import check_speed, make_problem
 
 #: The worst case of one run, in units of --timeout plus fixed seconds: the connection

@@ -31,7 +31,7 @@ from ecoflight_companion.planning.ecoflight import plan_ecoflight
 from ecoflight_companion.planning.problem import Problem, make_problem
 from ecoflight_companion.planning.replan import keep_searches, kept_searches
 from ecoflight_companion.planning.result import PlanResult
-from ecoflight_companion.waypoints import ACCEPTANCE_RADIUS_M
+from ecoflight_companion.planning.waypoints import ACCEPTANCE_RADIUS_M
 
 _PLANNERS = {
     "ecoflight": plan_ecoflight,

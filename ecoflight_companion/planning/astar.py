@@ -63,7 +63,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ecoflight_companion.lattice import MOVES
+from ecoflight_companion.planning.lattice import MOVES
 
 _CLOSED = np.uint8(0x80)
 _PARENT = np.uint8(0x1F)  # low bits: 0 unseen, k+1 reached by move k, _START
@@ -169,7 +169,7 @@ def heuristic_vertices(cost_table: np.ndarray) -> np.ndarray:
     Example
     -------
     >>> import numpy as np
-    >>> from ecoflight_companion.lattice import MOVES
+    >>> from ecoflight_companion.planning.lattice import MOVES
     >>> costs = np.linalg.norm(MOVES.astype(float), axis=1)   # Euclidean metres
     >>> y = heuristic_vertices(costs)
     >>> round(float((y @ [3.0, 1.0, 0.0]).max()), 6)  # octile: 1 diagonal + 2 straight

@@ -50,7 +50,7 @@ from ecoflight_companion.planning.result import (
     fly_best_speed,
     make_result,
 )
-from ecoflight_companion.waypoints import segment_is_clear
+from ecoflight_companion.planning.waypoints import segment_is_clear
 
 #: Rise and Traverse's detours count the length of rising moves at this weight.
 CLIMB_WEIGHT = 0.5

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ecoflight_companion.lattice import MOVES
+from ecoflight_companion.planning.lattice import MOVES
 from ecoflight_companion.planning.problem import Problem
 from ecoflight_companion.planning.result import (
     Flight,
@@ -41,6 +41,7 @@ from ecoflight_companion.planning.result import (
     fly_best_speed,
     polish_flight,
 )
+from ecoflight_companion.planning.costs import edge_cost_table
 
 #: A leg of this many horizontal moves prices the rise of one (`leg_table`).
 LEG_MOVES = 64
@@ -66,8 +67,8 @@ def leg_table(problem: Problem, speed_mps: float) -> np.ndarray:
     res, vres = m.resolution, m.vertical_resolution
     base = problem.energy_table(speed_mps)
     nz = problem.occ.nz
-    long = model.edge_cost_table(res * LEG_MOVES, vres, speed_mps, problem.wind, nz=nz)
-    level = model.edge_cost_table(res * (LEG_MOVES - 1), vres, speed_mps, problem.wind, nz=nz)
+    long = edge_cost_table(model, res * LEG_MOVES, vres, speed_mps, problem.wind, nz=nz)
+    level = edge_cost_table(model, res * (LEG_MOVES - 1), vres, speed_mps, problem.wind, nz=nz)
     moves = MOVES.astype(np.int64)
     index = {tuple(v): k for k, v in enumerate(moves)}
     table = np.array(base, dtype=np.float64, copy=True)

@@ -15,10 +15,11 @@ import numpy as np
 from ecoflight_companion import maps
 from ecoflight_companion.energy import EnergyModel, Wind, as_wind
 from ecoflight_companion.errors import NoPathError, PlanInputError
-from ecoflight_companion.lattice import MOVES, move_vectors_m
+from ecoflight_companion.planning.lattice import MOVES, move_vectors_m
 from ecoflight_companion.planning import replan
 from ecoflight_companion.planning.astar import lattice_search
-from ecoflight_companion.waypoints import ACCEPTANCE_RADIUS_M, Keepout
+from ecoflight_companion.planning.waypoints import ACCEPTANCE_RADIUS_M, Keepout
+from ecoflight_companion.planning.costs import edge_cost_table
 
 #: Expansions spent, before a search, checking that neither end is shut in a
 #: small pocket (a big A* would otherwise exhaust the whole city to learn it).
@@ -103,7 +104,7 @@ class Problem:
 
     def energy_table(self, speed_mps: float) -> np.ndarray:
         """Energy (J) per move at this cruise speed: [26] or [nz, 26]."""
-        return self.model.edge_cost_table(
+        return edge_cost_table(self.model, 
             self.map.resolution, self.map.vertical_resolution, speed_mps, self.wind, nz=self.occ.nz
         )
 

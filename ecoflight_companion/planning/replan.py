@@ -36,10 +36,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ecoflight_companion import maps
-from ecoflight_companion.lattice import MOVES
+from ecoflight_companion.planning.lattice import MOVES
 from ecoflight_companion.planning import astar
 from ecoflight_companion.planning.astar import SearchResult
-from ecoflight_companion.waypoints import Keepout, keepout
+from ecoflight_companion.planning.waypoints import Keepout, keepout
 
 #: Bytes per touched brick of a tree: its int64 g (one 4 KiB page), int32 heap positions
 #: and uint8 states (8 x 8 x 8 voxels each).

@@ -27,11 +27,11 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from ecoflight_companion.energy import EnergyModel, Wind, path_best_speed_mps
-from ecoflight_companion.flight_model import mission_flight
+from ecoflight_companion.energy.flight_model import mission_flight
 from ecoflight_companion.planning.problem import Problem, path_cost
 from ecoflight_companion import maps
-from ecoflight_companion.vehicle_limits import profile_limits
-from ecoflight_companion.waypoints import flight_cells, keepout, refine_waypoints
+from ecoflight_companion.energy.vehicle_limits import profile_limits
+from ecoflight_companion.planning.waypoints import flight_cells, keepout, refine_waypoints
 
 #: Speeds scanned over the profile's range before the flown speed is refined.
 FLOWN_SPEED_SCAN = 13

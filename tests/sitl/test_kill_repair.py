@@ -15,8 +15,8 @@ from pathlib import Path
 
 from autopilots import CITY
 
-from ecoflight_companion.missionfiles import read_plan
-from ecoflight_companion.upload_intent import pending_intents
+from ecoflight_companion.vehicle.mission_files import read_plan
+from ecoflight_companion.vehicle.upload_intent import pending_intents
 from sitl_mock import Item, free_udp_port
 from sitl_mock.mission_client import MissionClient, MissionClientError, same_mission
 from sitl_mock.relay import Relay

@@ -184,7 +184,7 @@ def test_the_mock_flies_a_mission_as_long_as_arducopter_sitl_does(sitl, tmp_path
     from autopilots import home_of
     from test_clearance import columns, enu_track, track_distances
 
-    from ecoflight_companion import pipeline
+    from ecoflight_companion.service import pipeline
     from sitl_mock import MockAutopilot, free_udp_port
 
     vehicle = sitl("ardupilot")

@@ -41,8 +41,8 @@ from mavsdk.logging import LogLevel, log_subscribe
 from mavsdk.plugins.mavlink_direct import MavlinkMessage
 
 from ecoflight_companion.errors import LinkError
-from ecoflight_companion.mission import MISSION_ITEM_FIELDS, MissionItem
-from ecoflight_companion.vehicle_limits import PARAMS
+from ecoflight_companion.vehicle.mission import MISSION_ITEM_FIELDS, MissionItem
+from ecoflight_companion.energy.vehicle_limits import PARAMS
 
 #: The connection PX4 SITL (and a PX4 companion link) offers the offboard API on.
 DEFAULT_URL = "udpin://0.0.0.0:14540"

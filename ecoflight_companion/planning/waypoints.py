@@ -57,7 +57,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ecoflight_companion.lattice import MOVES
+from ecoflight_companion.planning.lattice import MOVES
 
 _MOVES64 = MOVES.astype(np.int64)
 

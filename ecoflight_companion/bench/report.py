@@ -18,7 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy import stats  # noqa: E402
 
-from ecoflight_companion.benchtrial import RunConfig, make_city  # noqa: E402
+from ecoflight_companion.bench.trial import RunConfig, make_city  # noqa: E402
 
 LABELS = {
     "ecoflight": "EcoFlight",

@@ -40,7 +40,7 @@ from ecoflight_companion.errors import (
     NoPathError,
     VerificationError,
 )
-from ecoflight_companion.mission import ENDINGS as END_ACTIONS
+from ecoflight_companion.vehicle.mission import ENDINGS as END_ACTIONS
 
 #: Largest request body accepted, bytes (a goal is well under 200).
 MAX_BODY_BYTES = 16 * 1024

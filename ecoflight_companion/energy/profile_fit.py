@@ -50,13 +50,9 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares
 
-from ecoflight_companion.energy import (
-    _FIELDS,
-    DroneProfile,
-    RotorcraftModel,
-    best_cruise_speed_mps,
-    max_endurance_speed_mps,
-)
+from ecoflight_companion.energy.models import RotorcraftModel
+from ecoflight_companion.energy.profile import PROFILE_FIELDS, DroneProfile
+from ecoflight_companion.energy.speeds import best_cruise_speed_mps, max_endurance_speed_mps
 from ecoflight_companion.errors import InputError
 
 #: A sample is steady when the velocity changes by less than this (m/s) ...
@@ -190,7 +186,7 @@ def regime_of(speed_mps: np.ndarray, climb_mps: np.ndarray) -> np.ndarray:
 def _bounds(base: DroneProfile) -> tuple[list[float], list[float]]:
     low, high = [], []
     for name in FITTED:
-        physical = _FIELDS[name].physical
+        physical = PROFILE_FIELDS[name].physical
         if name in ("electrical_efficiency", "climb_power_factor"):
             low.append(physical[0]), high.append(physical[1])
         else:  # a factor of 30 either way of the base, within what multirotors have

@@ -32,7 +32,8 @@ from ecoflight_companion.errors import EcoFlightError, NoPathError, PlanInputErr
 from ecoflight_companion.planning import ALGORITHMS, PlanResult, plan
 from ecoflight_companion.planning.problem import path_cost
 from ecoflight_companion.planning.result import flown
-from ecoflight_companion.waypoints import segment_is_clear
+from ecoflight_companion.planning.waypoints import segment_is_clear
+from ecoflight_companion.planning.costs import edge_cost_table
 
 #: Start/goal pairs drawn before a trial gives up on its city.
 MAX_ENDPOINT_DRAWS = 1000
@@ -189,7 +190,7 @@ def evaluate(result: PlanResult, city: maps.ObstacleMap, occupancy: maps.Occupan
     speed = float(result.cruise_speed_mps)
     energy_j, duration_s = flown(model, waypoints, speed,
                                  acceptance_radius_m=result.acceptance_radius_m)
-    table = model.edge_cost_table(city.resolution, city.vertical_resolution, speed)
+    table = edge_cost_table(model, city.resolution, city.vertical_resolution, speed)
     return {
         "status": "ok",
         "bound": bool(result.is_bound),

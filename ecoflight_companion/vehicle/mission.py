@@ -23,7 +23,7 @@ one per waypoint        NAV_WAYPOINT, MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
 Altitudes are relative to home (the barometric zero a multicopter takes off
 from): rel_alt = z - ground elevation under home, both in the map datum.
 
-The files (.plan, .waypoints) are in `ecoflight_companion.missionfiles`.
+The files (.plan, .waypoints) are in `ecoflight_companion.vehicle.mission_files`.
 """
 
 from __future__ import annotations

@@ -32,9 +32,9 @@ from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
-from ecoflight_companion.daemon_state import items_to_json, write_json_atomic
+from ecoflight_companion.service.state import items_to_json, write_json_atomic
 from ecoflight_companion.errors import InputError
-from ecoflight_companion.mission import MISSION_ITEM_FIELDS, MissionItem
+from ecoflight_companion.vehicle.mission import MISSION_ITEM_FIELDS, MissionItem
 
 SUFFIX = ".intent.json"
 

@@ -9,7 +9,7 @@ fsynced, so an interrupted run loses at most the trials in flight), and on
 ``--resume`` skips the trials already in the file. When every pending trial
 is done the file is rewritten sorted, so the same seed gives the same file
 whatever the order the trials finished in (timing fields aside), and
-`benchreport` writes ``summary.md`` and the figures next to it.
+`bench.report` writes ``summary.md`` and the figures next to it.
 
 Example::
 
@@ -30,8 +30,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from ecoflight_companion import benchreport
-from ecoflight_companion.benchtrial import RunConfig, TrialSpec, record_key, run_trial, warm_up
+from ecoflight_companion.bench import report
+from ecoflight_companion.bench.trial import RunConfig, TrialSpec, record_key, run_trial, warm_up
 from ecoflight_companion.cli.common import ArgumentParser, run
 from ecoflight_companion.errors import EcoFlightError, InputError
 from ecoflight_companion.energy import energy_model
@@ -345,7 +345,7 @@ def _main(argv: Sequence[str] | None) -> int:
     records = run_bench(run_config, specs, args.out, resume=args.resume, workers=args.workers,
                         scheduler=args.scheduler, max_trials=args.max_trials,
                         progress=not args.quiet)
-    written = benchreport.write_report(args.out, records, run_config)
+    written = report.write_report(args.out, records, run_config)
     left = len({s.key for s in specs} - {record_key(r) for r in records})
     print(f"{len(records)} trials in {args.out / TRIALS_FILE}"
           + (f" ({left} of this experiment still to run: --resume)" if left else ""))

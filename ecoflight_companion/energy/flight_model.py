@@ -55,7 +55,7 @@ This module is pure: points, limits and a model in, figures out.
 Example
 -------
 >>> from ecoflight_companion.energy import energy_model, load_profile
->>> from ecoflight_companion.vehicle_limits import ardupilot_limits
+>>> from ecoflight_companion.energy.vehicle_limits import ardupilot_limits
 >>> sitl = load_profile("arducopter-sitl")
 >>> limits = ardupilot_limits({"ANGLE_MAX": 3000, "WPNAV_SPEED_UP": 250, "WPNAV_SPEED_DN": 150,
 ...                            "WPNAV_ACCEL": 250, "WPNAV_RADIUS": 200, "LAND_SPEED": 50,
@@ -76,7 +76,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ecoflight_companion.energy import RotorcraftModel, Wind, as_wind
-from ecoflight_companion.vehicle_limits import VehicleLimits
+from ecoflight_companion.energy.vehicle_limits import VehicleLimits
 
 #: Used where the vehicle did not report them (m/s^2, m/s^3, m, s).
 DEFAULT_ACCEL_MPS2 = 2.5  # ArduCopter WPNAV_ACCEL

@@ -59,8 +59,9 @@ from pathlib import Path
 import numpy as np
 from aiohttp import web
 
-from ecoflight_companion import link as mavlink
-from ecoflight_companion import maps, pipeline
+from ecoflight_companion.vehicle import link as mavlink
+from ecoflight_companion import maps
+from ecoflight_companion.service import pipeline
 from ecoflight_companion.cli.common import (
     DEFAULT_CLEARANCE_M,
     DEFAULT_MARGIN_M,
@@ -76,8 +77,8 @@ from ecoflight_companion.cli.common import (
     parse_floats,
     run,
 )
-from ecoflight_companion.daemon_api import BadRequest, GoalRequest, make_app
-from ecoflight_companion.daemon_state import (
+from ecoflight_companion.service.api import BadRequest, GoalRequest, make_app
+from ecoflight_companion.service.state import (
     GoalRecord,
     MissionRecord,
     StateDir,
@@ -94,10 +95,10 @@ from ecoflight_companion.errors import (
     MissionError,
     NoPathError,
 )
-from ecoflight_companion.flight_model import mission_flight
-from ecoflight_companion.mission import mav
-from ecoflight_companion.missionfiles import plan_text
-from ecoflight_companion.vehicle_limits import VehicleLimits, profile_limits
+from ecoflight_companion.energy.flight_model import mission_flight
+from ecoflight_companion.vehicle.mission import mav
+from ecoflight_companion.vehicle.mission_files import plan_text
+from ecoflight_companion.energy.vehicle_limits import VehicleLimits, profile_limits
 
 DEFAULT_LISTEN = "127.0.0.1:8750"
 LOW_BATTERY_ACTIONS = ("return", "rtl", "warn")

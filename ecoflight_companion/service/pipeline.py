@@ -50,7 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ecoflight_companion import link as mavlink
+from ecoflight_companion.vehicle import link as mavlink
 from ecoflight_companion import maps
 from ecoflight_companion.energy import (
     BatteryReport,
@@ -71,16 +71,16 @@ from ecoflight_companion.errors import (
     PlanInputError,
     VerificationError,
 )
-from ecoflight_companion.mission import (
+from ecoflight_companion.vehicle.mission import (
     Mission,
     MissionItem,
     build_mission,
     resequence,
     summarize,
 )
-from ecoflight_companion.missionfiles import write_plan, write_waypoints
+from ecoflight_companion.vehicle.mission_files import write_plan, write_waypoints
 from ecoflight_companion.planning import PlanResult, check_speed, make_problem, plan
-from ecoflight_companion.upload_intent import (
+from ecoflight_companion.vehicle.upload_intent import (
     Intent,
     clear_intent,
     intent_path,
@@ -88,8 +88,8 @@ from ecoflight_companion.upload_intent import (
     read_intent,
     write_intent,
 )
-from ecoflight_companion.flight_model import DEFAULT_ACCEPTANCE_M, FlightEstimate, mission_flight
-from ecoflight_companion.vehicle_limits import (
+from ecoflight_companion.energy.flight_model import DEFAULT_ACCEPTANCE_M, FlightEstimate, mission_flight
+from ecoflight_companion.energy.vehicle_limits import (
     VehicleLimits,
     limited_profile,
     profile_limits,
@@ -236,7 +236,7 @@ def output_paths(request: UploadRequest) -> tuple[Path, Path, Path]:
     explicit file may be replaced is the caller's to decide (ecoflight-upload
     refuses an existing one without --overwrite before it connects).
     """
-    from ecoflight_companion import missionfiles
+    from ecoflight_companion.vehicle import mission_files as missionfiles
 
     out = Path(request.out)
     if out.suffix in (".plan", ".waypoints"):

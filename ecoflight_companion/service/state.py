@@ -28,7 +28,7 @@ from pathlib import Path
 
 from ecoflight_companion.cli.common import shown
 from ecoflight_companion.errors import InputError
-from ecoflight_companion.mission import MISSION_ITEM_FIELDS, MissionItem
+from ecoflight_companion.vehicle.mission import MISSION_ITEM_FIELDS, MissionItem
 
 GOAL_STATES = ("accepted", "planning", "verified", "rejected", "failed", "interrupted")
 #: "unreadable": a record whose stored items are malformed (`StateDir.load_missions`);

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from ecoflight_companion.errors import MissionError
-from ecoflight_companion.mission import (
+from ecoflight_companion.vehicle.mission import (
     FLAVOURS,
     GLOBAL_FRAMES,
     Mission,
