@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 $(BIN)/activate: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test,geo,cluster]'
+	$(BIN)/pip install --quiet -e '.[test,geo,plot,bench,cluster]'
 	touch $(BIN)/activate
 
 demo: $(BIN)/activate
@@ -29,7 +29,7 @@ test-slow: $(BIN)/activate
 test-sitl: $(BIN)/activate
 	ECOFLIGHT_REQUIRE_SITL=1 $(BIN)/python -m pytest -m sitl tests/sitl
 
-# pyflakes rules (pyproject's [tool.ruff]): unused, redefined and undefined names.
+# pyflakes and bugbear rules (pyproject's [tool.ruff]).
 lint: $(BIN)/activate
 	$(BIN)/ruff check ecoflight_companion sitl_mock tests benchmarks scripts
 

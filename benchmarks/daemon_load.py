@@ -110,7 +110,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as state, \
             MockAutopilot(("127.0.0.1", port), speedup=20.0, home=home):
         daemon = subprocess.Popen(
-            [sys.executable, "-m", "ecoflight_companion.service.daemon", "--connect",
+            [sys.executable, "-m", "ecoflight_companion.cli.daemon", "--connect",
              f"udpin://127.0.0.1:{port}", "--map", str(CITY), "--listen",
              f"127.0.0.1:{http_port}", "--state-dir", state, "--log-level", "WARNING"])
         try:

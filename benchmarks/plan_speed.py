@@ -20,7 +20,7 @@ simplification, baselines not included) is timed apart. The variants:
 - ``new``: `planning.astar.lattice_search`, the core in the tree;
 - ``ref``: the reference of issue 16, written here independently of the core:
   a textbook A* (binary heap with lazy deletion, dense voxel index, the move
-  rule spelled out) with the same LP heuristic in float64 (`heuristic_vertices`),
+  rule spelled out) with the same LP heuristic in float64 (`heuristic.heuristic_vertices`),
   breaking ties towards larger g. f is compared after quantising it to
   REF_TIE_TOLERANCE of h(start), since float f along an optimal plateau is
   not exactly constant; so this reference may be a hair off optimal, and its
@@ -160,7 +160,8 @@ def _ref_search(min_free, max_free, nz, table, moves, vertices, start, goal, g, 
 def reference_search(occ, start, goal, table):
     """(cost, expansions) of the reference A* (see the module docstring)."""
     from ecoflight_companion.planning.lattice import MOVES
-    from ecoflight_companion.planning.astar import _fresh_pages, heuristic_vertices
+    from ecoflight_companion.planning.astar import _fresh_pages
+    from ecoflight_companion.planning.heuristic import heuristic_vertices
 
     table = np.ascontiguousarray(np.asarray(table, dtype=np.float64).reshape(-1, 26))
     vertices = heuristic_vertices(table)
@@ -202,10 +203,11 @@ def real_map(name: str):
         label = "make_city 2 km, towers 150 m"
     else:
         try:
-            from ecoflight_companion.maps import geoimport
-            data = geoimport.read_geojson(
+            from ecoflight_companion.maps.geojson_import import geojson_to_map
+            from ecoflight_companion.maps.osm_buildings import read_geojson
+            data = read_geojson(
                 os.path.join(REPO, "tests", "data", "malmo_mollan_buildings.geojson"))
-            city, _ = geoimport.geojson_to_map(data, name="malmo")
+            city, _ = geojson_to_map(data, name="malmo")
         except Exception:  # noqa: BLE001 - no geo extra: skip the map
             return None
         label = "Malmö Möllevången OSM"
@@ -386,7 +388,7 @@ def compile_seconds() -> dict:
         "from ecoflight_companion import maps, energy\n"
         "from ecoflight_companion.planning.astar import lattice_search\n"
         "from ecoflight_companion.planning.costs import edge_cost_table\n"
-        "from ecoflight_companion.planning.waypoints import segment_is_clear\n"
+        "from ecoflight_companion.planning.clearance import segment_is_clear\n"
         "city = maps.ObstacleMap(np.zeros((8, 8), np.float32), 1.0, ceiling_agl=8.0)\n"
         "occ = maps.occupancy(city)\n"
         "table = edge_cost_table(energy.energy_model(), 1.0, 1.0, 8.0)\n"
@@ -417,7 +419,8 @@ def main() -> None:
     parser.add_argument("--no-replan", action="store_true",
                         help="skip the replan measurement on the real maps")
     parser.add_argument("--only", metavar="CASE", action="append",
-                        help="only this case of the main table (e.g. city2k; repeatable)")
+                        help="only this case (e.g. city2k; repeatable); of the real maps, "
+                        "only these are replanned")
     parser.add_argument("--json", metavar="FILE", help="also write every record to FILE")
     parser.add_argument("--case", help=argparse.SUPPRESS)  # internal: run one case, print JSON
     parser.add_argument("--variant", default="new", help=argparse.SUPPRESS)
@@ -476,7 +479,7 @@ def main() -> None:
         print(f"{'city':<36}{'route':>6}{'fresh plan s':>13}{'replan s':>9}{'ratio':>7}"
               f"{'E gap':>9}{'search s':>9}{'kept s':>8}{'expansions':>11}{'kept':>7}"
               f"{'cost gap':>9}{'kept MB':>8}{'RSS MB':>7}")
-        for case in REAL_MAPS:
+        for case in [c for c in REAL_MAPS if not args.only or c in args.only]:
             command = [sys.executable, __file__, "--case", json.dumps(case), "--repeats",
                        str(max(1, args.repeats // 2)), "--variant", "replan"]
             r = json.loads(subprocess.run(command, capture_output=True, text=True,

@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT / "tests" / "sitl"))
 
 from autopilots import CITY, STARTERS, home_of, missing  # noqa: E402
 
-from ecoflight_companion.service import pipeline  # noqa: E402
+from ecoflight_companion.service import upload_flow, upload_request, upload_result  # noqa: E402
 from ecoflight_companion.errors import EcoFlightError  # noqa: E402
 
 PROFILES = {"ardupilot": "arducopter-sitl", "px4": "px4-sih"}
@@ -51,18 +51,18 @@ MISSIONS = (
 def fly(flavour: str, goal_m, speed, workdir: Path) -> dict:
     """One fresh SITL, one mission; the figures of the flight."""
     with STARTERS[flavour](workdir, home_of()) as sitl:
-        request = pipeline.UploadRequest(
+        request = upload_request.UploadRequest(
             map_path=CITY, goal_m=goal_m, url=sitl.url, profile_path=PROFILES[flavour],
             speed=speed, out=workdir / "mission.plan", start_mission=True, timeout_s=60.0)
         started = time.monotonic()
-        result = pipeline.run(request)
+        result = upload_flow.run(request)
     flight = result.flight
     return {
         "flavour": flavour, "goal_m": list(goal_m), "speed": speed,
         "items": len(result.mission.items), "waypoints": int(len(result.plan.waypoints_m)),
         "distance_m": round(float(result.plan.length_m), 1),
         "cruise_planned_mps": round(float(result.plan.cruise_speed_mps), 2),
-        "cruise_flown_mps": round(pipeline.cruise_speed_mps(flight), 2),
+        "cruise_flown_mps": round(upload_result.cruise_speed_mps(flight), 2),
         "speed_limited_by": result.limits.speed_limited_by,
         "duration_predicted_s": round(result.duration_s, 1),
         "duration_flown_s": round(flight.duration_s, 1),

@@ -21,12 +21,11 @@ from scipy.sparse.csgraph import dijkstra
 from ecoflight_companion import energy, maps
 from ecoflight_companion.planning.lattice import MOVES
 from ecoflight_companion.planning import astar
-from ecoflight_companion.planning.astar import (
+from ecoflight_companion.planning.astar import integer_costs, lattice_search
+from ecoflight_companion.planning.heuristic import (
     group_corrections,
     heuristic_vertices,
-    integer_costs,
     integer_octant_vertices,
-    lattice_search,
 )
 from ecoflight_companion.planning.costs import edge_cost_table
 
@@ -306,7 +305,7 @@ def test_integer_heuristic_is_the_lp_bound_and_exactly_consistent():
         costs = integer_costs(rng.uniform(0.3, 4.0, 26), bits=30)
         vertices = integer_octant_vertices(costs)
 
-        def h(d):
+        def h(d, vertices=vertices):
             o = 4 * (d[0] < 0) + 2 * (d[1] < 0) + (d[2] < 0)
             return max(0, int((vertices[o] @ d).max()))
 

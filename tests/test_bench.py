@@ -15,7 +15,8 @@ from ecoflight_companion import maps
 from ecoflight_companion.energy import energy_model
 from ecoflight_companion.energy.flight_model import mission_flight
 from ecoflight_companion.energy.vehicle_limits import profile_limits
-from ecoflight_companion.bench.runner import RUN_FILE, TRIALS_FILE, main, read_trials
+from ecoflight_companion.bench.runner import RUN_FILE, TRIALS_FILE, read_trials
+from ecoflight_companion.cli.bench import main
 from ecoflight_companion.bench.trial import (
     RunConfig,
     TrialSpec,
@@ -109,7 +110,7 @@ def test_interrupted_then_resumed_equals_uninterrupted(reference, tmp_path):
 
 def test_killed_process_resumes_to_the_same_file(reference, tmp_path):
     out = tmp_path / "killed"
-    command = [sys.executable, "-m", "ecoflight_companion.bench.runner", *TINY, "--out", str(out),
+    command = [sys.executable, "-m", "ecoflight_companion.cli.bench", *TINY, "--out", str(out),
                "--workers", "1"]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     trials = out / TRIALS_FILE

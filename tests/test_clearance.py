@@ -17,14 +17,9 @@ import pytest
 
 from ecoflight_companion import energy, maps
 from ecoflight_companion.planning import ALGORITHMS, make_problem, plan
-from ecoflight_companion.planning.waypoints import (
-    COLLINEAR_DEG,
-    corner_chord,
-    is_collinear,
-    keepout,
-    segment_is_clear,
-    simplify,
-)
+from ecoflight_companion.planning.clearance import keepout, segment_is_clear
+from ecoflight_companion.planning.corners import COLLINEAR_DEG, corner_chord, is_collinear
+from ecoflight_companion.planning.waypoints import simplify
 
 CITY = Path(__file__).resolve().parents[1] / "missions" / "city.npz"
 MODEL = energy.energy_model("rotorcraft")
@@ -523,14 +518,14 @@ def test_the_mocks_flown_track_keeps_the_margin_and_clearance(city, city_boxes, 
 
     import pymap3d
 
-    from ecoflight_companion.service import pipeline
+    from ecoflight_companion.service import upload_flow, upload_request
     from sitl_mock import MockAutopilot, free_udp_port
 
     home = pymap3d.enu2geodetic(*FLOWN_HOME_M, 0.0, *city.origin)
     track_path = tmp_path / "track.jsonl"
     with MockAutopilot(("127.0.0.1", free_udp_port()), flavour="ardupilot", speedup=20.0,
                        home=tuple(map(float, home)), track_path=track_path) as mock:
-        result = pipeline.run(pipeline.UploadRequest(
+        result = upload_flow.run(upload_request.UploadRequest(
             map_path=CITY, goal_m=FLOWN_GOAL_M, url=mock.mavsdk_url, profile_path=
             "arducopter-sitl", out=tmp_path / "m.plan", start_mission=True, timeout_s=10.0))
     assert result.verified and result.flight is not None

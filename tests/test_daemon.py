@@ -26,16 +26,18 @@ import pytest
 
 from ecoflight_companion import maps
 
-from ecoflight_companion.service import daemon
+from ecoflight_companion.cli import daemon
 
 from ecoflight_companion.vehicle import link
+from ecoflight_companion.vehicle.mission_transfer import compare_missions
 
-from ecoflight_companion.service import pipeline
-from ecoflight_companion.service.api import OPENAPI, BadRequest, make_app, parse_goal
-from ecoflight_companion.service.state import StateDir, write_json_atomic
+from ecoflight_companion.service import prepare, upload_request
+from ecoflight_companion.service.api import GOAL_BODY, OPENAPI, BadRequest, make_app, parse_goal
+from ecoflight_companion.atomic_file import write_json_atomic
+from ecoflight_companion.service.state import StateDir
 from ecoflight_companion.energy import default_profile, shipped_profile_path
 from ecoflight_companion.errors import InputError
-from ecoflight_companion.vehicle.mission import MissionItem
+from ecoflight_companion.vehicle.mission_item import MissionItem
 from ecoflight_companion.vehicle.mission_files import parse_plan
 from ecoflight_companion.energy.vehicle_limits import PX4_PARAMS
 from sitl_mock import DEFAULT_HOME, MockAutopilot, free_udp_port
@@ -88,7 +90,7 @@ class Daemon:
         self.base = f"http://127.0.0.1:{self.port}"
         self.state_dir = state_dir or tmp / "state"
         self.map_path = tmp / "city.npz"
-        self.args = [sys.executable, "-m", "ecoflight_companion.service.daemon", "--connect", url,
+        self.args = [sys.executable, "-m", "ecoflight_companion.cli.daemon", "--connect", url,
                      "--map", str(self.map_path), "--listen", f"127.0.0.1:{self.port}",
                      "--state-dir", str(self.state_dir), "--timeout", "5", *extra]
         self.log = open(tmp / f"daemon-{self.port}.log", "w")
@@ -163,7 +165,8 @@ def test_goal_bodies_are_parsed_strictly():
         "'goal' is missing": {"speed": 5},
         "three finite numbers": {"goal": [1, 2]},
         "must be {": {"goal": {"lat": 1, "lon": 2}},
-        "not a latitude": {"goal": {"lat": 91, "lon": 2, "alt_rel": 3}},
+        "goal lat 91 must be a number of degrees from -90 to 90.":
+            {"goal": {"lat": 91, "lon": 2, "alt_rel": 3}},
         "speed 0": {"goal": [1, 2, 3], "speed": 0},
         "end 'hover'": {"goal": [1, 2, 3], "end": "hover"},
         "start_mission 1": {"goal": [1, 2, 3], "start_mission": 1},
@@ -185,6 +188,8 @@ def test_openapi_describes_every_route_and_nothing_else():
     described = {(method, path) for path, ops in OPENAPI["paths"].items() for method in ops}
     assert routed == described
     assert OPENAPI["openapi"].startswith("3.")
+    # The body parse_goal validates with is the body described: one table.
+    assert OPENAPI["components"]["schemas"]["Goal"] == GOAL_BODY.openapi()
     for path, ops in OPENAPI["paths"].items():
         for op in ops.values():
             assert "200" in op["responses"] and "401" in op["responses"], path
@@ -316,7 +321,7 @@ def test_a_goal_is_uploaded_verified_shown_and_flown_to_the_end(flight):
                               relative_alt_m=0.0, battery=link.Battery(1.0, None, None),
                               landed=True, params=params)
     city = maps.load(running.map_path)
-    expected = {wind: pipeline.prepare(city, default_profile(), state, pipeline.UploadRequest(
+    expected = {wind: prepare.prepare(city, default_profile(), state, upload_request.UploadRequest(
         map_path=running.map_path, goal_m=tuple(GOAL_M), wind=wind)).energy_j
         for wind in (WIND_MPS, (0.0, 0.0))}
     assert body["summary"]["energy_j"] == pytest.approx(expected[WIND_MPS], abs=0.1)
@@ -617,6 +622,6 @@ def test_low_battery_with_no_return_that_fits_commands_rtl_and_says_why(low_batt
     assert mock.snapshot().mode == "RTL"
     # The return that did not fit was never uploaded: the vehicle's mission is the outbound.
     held = [MissionItem(**dataclasses.asdict(i)) for i in mock.mission_items()]
-    assert link.compare_missions(outbound, held, "px4") == []
+    assert compare_missions(outbound, held, "px4") == []
     assert status["goals"]["last"]["status"] == "rejected"
     assert status["goals"]["last"]["request"]["goal"] == "home"

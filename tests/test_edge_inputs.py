@@ -26,15 +26,18 @@ from aiohttp.test_utils import TestServer
 
 from ecoflight_companion import maps
 
-from ecoflight_companion.service import daemon
+from ecoflight_companion.cli import daemon
 
-from ecoflight_companion.service import pipeline
+from ecoflight_companion.service.prepare import prepare
+from ecoflight_companion.service.upload_request import UploadRequest
+from ecoflight_companion.service.vehicle_position import height_m
 from ecoflight_companion.cli import map as map_cli
 from ecoflight_companion.cli import plan as plan_cli
 from ecoflight_companion.cli import upload as upload_cli
-from ecoflight_companion.cli.common import TIMEOUT_RANGE_S
+from ecoflight_companion.checks import TIMEOUT_RANGE_S
 from ecoflight_companion.service.api import MAX_BODY_BYTES, make_app
-from ecoflight_companion.energy import _FIELDS, default_profile, load_profile, shipped_profile_path
+from ecoflight_companion.energy import default_profile, load_profile, shipped_profile_path
+from ecoflight_companion.energy.profile import PROFILE_FIELDS
 from ecoflight_companion.errors import MapError, ProfileError
 from ecoflight_companion.vehicle.link import Battery, VehicleState
 from sitl_mock import free_udp_port
@@ -450,7 +453,7 @@ def test_every_map_field_extreme_is_one_sentence_naming_file_and_key(tmp_path):
 
 @strict
 def test_map_refusals_reach_every_program_as_exit_2(capsys, tmp_path):
-    for index, (key, arrays, huge, _) in enumerate(MAP_CASES):
+    for index, (_, arrays, huge, _) in enumerate(MAP_CASES):
         path = map_file(tmp_path, index, arrays, huge)
         code, _, err = plan(capsys, path)
         one_sentence(err, str(path))
@@ -497,7 +500,7 @@ def profile_with(tmp_path: Path, key: str, value: str, name: str = "drone.toml")
 
 @strict
 def test_every_profile_field_extreme_is_refused_naming_file_and_field(tmp_path):
-    for key, spec in _FIELDS.items():
+    for key, spec in PROFILE_FIELDS.items():
         for value in TOML_EXTREMES + (['"' + "x" * 500 + '"'] if key == "name" else []):
             path = profile_with(tmp_path, key, value)
             try:
@@ -596,7 +599,7 @@ HOME = tuple(float(v) for v in maps.enu_to_geodetic(
 
 class PlanningService:
     """The routes' service, planning for real on the test city as daemon.Service does
-    before it touches the link: the goal in map metres, then `pipeline.prepare`."""
+    before it touches the link: the goal in map metres, then `prepare.prepare`."""
 
     def __init__(self, city: Path) -> None:
         self.map = maps.load(city)
@@ -607,12 +610,12 @@ class PlanningService:
         if goal_m is None:
             lat, lon, alt_rel = goal.goal_geodetic
             x, y, _ = maps.geodetic_to_enu(self.map, lat, lon, HOME[2])
-            goal_m = (float(x), float(y), float(pipeline.height_m(self.map, HOME, alt_rel)))
+            goal_m = (float(x), float(y), float(height_m(self.map, HOME, alt_rel)))
         state = VehicleState(url="test", flavour="px4", home=HOME, position=HOME,
                              relative_alt_m=0.0, battery=Battery(1.0, None, None), landed=True)
-        request = pipeline.UploadRequest(map_path="city.npz", goal_m=goal_m, speed=goal.speed,
+        request = UploadRequest(map_path="city.npz", goal_m=goal_m, speed=goal.speed,
                                          end=goal.end)
-        prepared = pipeline.prepare(self.map, self.profile, state, request)
+        prepared = prepare(self.map, self.profile, state, request)
         return {"goal_id": "g000001", "mission_id": "m000001", "started": False,
                 "summary": {"energy_j": round(prepared.energy_j, 1)}}
 
@@ -682,9 +685,9 @@ def goal_bodies() -> list[tuple[bytes, set[int]]]:
             text = ", ".join(f'"{k}": {v}' for k, v in parts.items())
             allowed = {200, 422} if value in ("0", "-1") else {400}
             cases.append((f'{{"goal": {{{text}}}}}'.encode(), allowed))
-    for key, values, good in (("speed", JSON_EXTREMES + ['"fast"', "1e-300", "151"], {"8"}),
-                              ("end", JSON_EXTREMES + ['"hover"', '"' + "x" * 10000 + '"'], set()),
-                              ("start_mission", JSON_EXTREMES + ['"yes"', "1"], set())):
+    for key, values in (("speed", JSON_EXTREMES + ['"fast"', "1e-300", "151"]),
+                        ("end", JSON_EXTREMES + ['"hover"', '"' + "x" * 10000 + '"']),
+                        ("start_mission", JSON_EXTREMES + ['"yes"', "1"])):
         for value in values:
             # A speed below the profile's is the planner's refusal (422); true is a flag.
             allowed = ({422} if value == "1e-300" else
@@ -720,11 +723,11 @@ def test_every_goal_field_extreme_is_4xx_never_500(city):
     cases = goal_bodies()
     answers = serve(make_app(PlanningService(city)),
                     [http("POST", "/v1/goals", body) for body, _ in cases])
-    for (body, allowed), (status, answer) in zip(cases, answers):
+    for (body, allowed), (status, answer) in zip(cases, answers, strict=True):
         assert status in allowed, (body[:80], status, answer)
         if status != 200:
             assert_error_sentence(status, answer)
-    by_body = {body: answer for (body, _), (_, answer) in zip(cases, answers)}
+    by_body = {body: answer for (body, _), (_, answer) in zip(cases, answers, strict=True)}
     assert "goal" in by_body[b'{"goal": [700, 700, 30]}']["error"]
     assert "start" not in by_body[b'{"goal": [700, 700, 30]}']["error"]
 
@@ -755,7 +758,7 @@ def test_other_routes_and_the_token_header_at_the_edges(city):
         (http("DELETE", "/v1/mission", headers=auth), {200}),
     ]
     answers = serve(make_app(PlanningService(city), token=token), [r for r, _ in cases])
-    for (request, allowed), (status, answer) in zip(cases, answers):
+    for (request, allowed), (status, answer) in zip(cases, answers, strict=True):
         assert status in allowed, (request[:60], status, answer)
         if status >= 400:
             assert_error_sentence(status, answer)

@@ -241,7 +241,7 @@ def test_paper_model_reproduces_the_seeds_equations_by_hand():
     points = [(0.0, 0.0, 10.0), (30.0, 40.0, 10.0), (30.0, 40.0, 22.0), (30.0, 10.0, 18.0)]
     speeds = [3.0, 3.0, 5.0]  # one speed change, at the second corner
     expected, expected_s = 0.0, 0.0
-    for (x0, y0, z0), (x1, y1, z1), v in zip(points, points[1:], speeds):
+    for (x0, y0, z0), (x1, y1, z1), v in zip(points[:-1], points[1:], speeds, strict=True):
         dx, dy, dz = x1 - x0, y1 - y0, z1 - z0
         d = math.sqrt(dx * dx + dy * dy + dz * dz)
         t = d / v  # hovering time d_t
@@ -442,12 +442,28 @@ def test_slow_descent_follows_the_vortex_ring_fit_and_saves_little(rotor):
     extra = float(rotor.mechanical_power_w(0.0, -v0)) - hover
     assert extra == pytest.approx(weight * (-v0 + v0 * (ring - 1)), rel=1e-9)
     # Momentum theory alone would save weight * v0 * 0.38 there; the ring state saves less.
-    momentum = weight * (-v0 + (-(-v0) / 2 + math.sqrt(v0**2 / 4 + v0**2)) - v0)
+    momentum = weight * (-v0 + (v0 / 2 + math.sqrt(v0**2 / 4 + v0**2)) - v0)  # v_z = -v0
     assert momentum < extra < 0
     # With forward speed above v0 the ring state is gone: Glauert's relation holds.
     speed, vz = 2.0 * v0, -1.0
     inflow = float(rotor.induced_velocity_mps(np.array(speed), np.array(vz)))
     assert inflow * math.hypot(speed, vz + inflow) == pytest.approx(v0**2, rel=1e-9)
+
+
+def test_the_inflow_solves_glauerts_relation_and_meets_its_closed_forms(rotor):
+    v0 = rotor.hover_induced_velocity_mps
+    speed, vz = np.meshgrid(np.linspace(0.0, 25.0, 26), np.linspace(-1.5 * v0, 1.5 * v0, 31))
+    inflow = rotor.induced_velocity_mps(speed, vz)
+    assert np.all(inflow > 0)
+    np.testing.assert_allclose(inflow * np.hypot(speed, vz + inflow), v0**2, rtol=1e-12)
+    # Hovering, the axial root; level, the forward-flight one (the level induced term's).
+    axial = -vz[:, 0] / 2 + np.sqrt(vz[:, 0] ** 2 / 4 + v0**2)
+    np.testing.assert_allclose(inflow[:, 0], axial, rtol=1e-12)
+    ratio = speed[0] ** 2 / (2 * v0**2)
+    level = rotor.induced_velocity_mps(speed[0], 0.0)
+    np.testing.assert_allclose(level, v0 * np.sqrt(np.sqrt(1 + ratio**2) - ratio), rtol=1e-12)
+    # Level flight adds no vertical power, exactly, whatever the air speed.
+    assert np.all(rotor.vertical_power_w(speed, np.zeros_like(speed)) == 0.0)
 
 
 def test_the_climb_factor_scales_only_the_vertical_power(rotor):

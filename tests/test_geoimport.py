@@ -13,8 +13,7 @@ import shapely
 import shapely.geometry
 
 from ecoflight_companion import maps
-
-from ecoflight_companion.maps import geoimport
+from ecoflight_companion.maps import geojson_import, osm_buildings, osm_heights, raster_import
 from ecoflight_companion.cli.map import main as map_main
 from ecoflight_companion.errors import InputError, MapError, PlanInputError
 
@@ -24,7 +23,7 @@ W, D = 30, 24  # its extent, metres east and north
 
 
 def geo(x_m: float, y_m: float, lat0: float = LAT0, lon0: float = LON0) -> list[float]:
-    """[lon, lat] of local ENU metres, through pymap3d as maps.py does."""
+    """[lon, lat] of local ENU metres, through pymap3d as maps.frames does."""
     lat, lon, _ = pymap3d.enu2geodetic(x_m, y_m, 0.0, lat0, lon0, 0.0)
     return [float(lon), float(lat)]
 
@@ -113,12 +112,12 @@ def bbox_of_city() -> tuple[float, float, float, float]:
      (None, None)],
 )
 def test_height_tags_with_units(text, metres):
-    value = geoimport.parse_height_m(text)
+    value = osm_heights.parse_height_m(text)
     assert value == (None if metres is None else pytest.approx(metres))
 
 
 def test_height_prefers_the_tag_then_levels_then_the_default():
-    h = geoimport.building_height_m
+    h = osm_heights.building_height_m
     assert h({"height": "20", "building:levels": "3"}) == (20.0, "height", False)
     assert h({"building:height": "14"}) == (14.0, "height", False)
     assert h({"building:levels": "3"}, level_height_m=3.0) == (9.0, "levels", False)
@@ -131,9 +130,9 @@ def test_height_prefers_the_tag_then_levels_then_the_default():
 
 
 def test_hand_made_city_rasterises_cell_by_cell(tmp_path):
-    data = geoimport.read_geojson(city(tmp_path))
-    m, report = geoimport.geojson_to_map(data, bbox=bbox_of_city(), level_height_m=3.2,
-                                         default_height_m=9.0)
+    data = osm_buildings.read_geojson(city(tmp_path))
+    m, report = geojson_import.geojson_to_map(data, bbox=bbox_of_city(), level_height_m=3.2,
+                                              default_height_m=9.0)
     assert (m.ny, m.nx) == (D, W)
     expected = expected_heights()
     wrong = np.argwhere(m.heights != expected)
@@ -151,9 +150,9 @@ def test_hand_made_city_rasterises_cell_by_cell(tmp_path):
 
 
 def test_map_frame_round_trips_with_maps_geodesy(tmp_path):
-    """Without a bbox the datum moves to the data's SW corner less the margin; maps.py agrees."""
-    m, _ = geoimport.geojson_to_map(geoimport.read_geojson(city(tmp_path)), margin_m=5.25,
-                                    default_height_m=9.0)
+    """Without a bbox the datum moves to the data's SW corner less the margin; maps agrees."""
+    m, _ = geojson_import.geojson_to_map(osm_buildings.read_geojson(city(tmp_path)),
+                                         margin_m=5.25, default_height_m=9.0)
     # The buildings start at (2.25, 2.25) in the hand-made frame (the point at (1, 1) is
     # skipped), so that corner lands at (5.25, 5.25) and every cell moves by 3.
     x, y, _ = maps.geodetic_to_enu(m, geo(2 + IN, 2 + IN)[1], geo(2 + IN, 2 + IN)[0], 0.0)
@@ -169,9 +168,9 @@ def test_map_frame_round_trips_with_maps_geodesy(tmp_path):
 
 def test_bbox_keeps_only_what_it_touches(tmp_path):
     lon1, lat1 = geo(9, 9)
-    m, report = geoimport.geojson_to_map(geoimport.read_geojson(city(tmp_path)),
-                                         bbox=(lat1, lon1, LAT0, LON0),  # corners in any order
-                                         default_height_m=9.0)
+    m, report = geojson_import.geojson_to_map(osm_buildings.read_geojson(city(tmp_path)),
+                                              bbox=(lat1, lon1, LAT0, LON0),  # corners in any order
+                                              default_height_m=9.0)
     assert (m.ny, m.nx) == (9, 9)
     assert np.array_equal(m.heights, expected_heights()[:9, :9])
     assert report.used == 1  # the square; the L-shape starts at x = 10
@@ -183,7 +182,8 @@ def test_refusals_of_geojson(tmp_path):
         path = tmp_path / "x.geojson"
         path.write_text(content if isinstance(content, str) else json.dumps(content))
         with pytest.raises(MapError) as error:
-            geoimport.geojson_to_map(geoimport.read_geojson(path), name=str(path), **kwargs)
+            geojson_import.geojson_to_map(osm_buildings.read_geojson(path), name=str(path),
+                                          **kwargs)
         message = str(error.value)
         assert "\n" not in message and str(path) in message
         return message
@@ -213,7 +213,7 @@ def test_refusals_of_geojson(tmp_path):
 def test_missing_geo_extra_is_named(monkeypatch):
     monkeypatch.setitem(sys.modules, "rasterio", None)  # what an install without [geo] looks like
     with pytest.raises(InputError, match=r"pip install 'ecoflight-companion\[geo\]'"):
-        geoimport.geojson_to_map({"type": "FeatureCollection", "features": city_features()})
+        geojson_import.geojson_to_map({"type": "FeatureCollection", "features": city_features()})
 
 
 # --------------------------------------------------------------------------- GeoTIFF
@@ -247,7 +247,7 @@ def utm_to_geo(east, north):
 
 
 def test_utm_geotiff_converts_with_the_right_origin_and_heights(tmp_path):
-    m, report = geoimport.geotiff_to_map(utm_dsm(tmp_path), resolution_m=1.0)
+    m, report = raster_import.geotiff_to_map(utm_dsm(tmp_path), resolution_m=1.0)
     # Origin: the SW corner of the raster's latitude/longitude bounds, from a dense edge walk.
     t = np.linspace(0, 1, 201)
     edge_e = np.concatenate([E0 + 80 * t, E0 + 80 + 0 * t, E0 + 80 * t, E0 + 0 * t])
@@ -279,7 +279,7 @@ def test_dtm_in_another_crs_gives_the_ground(tmp_path):
     slope = np.tile(np.linspace(240, 250, cols, dtype=np.float32), (rows, 1))
     dtm_path = write_tif(tmp_path / "dtm.tif", slope, "EPSG:4326",
                          from_origin(lon_w, lat_n, (lon_e - lon_w) / cols, (lat_n - lat_s) / rows))
-    m, report = geoimport.geotiff_to_map(dsm_path, dtm_path, resolution_m=2.0)
+    m, report = raster_import.geotiff_to_map(dsm_path, dtm_path, resolution_m=2.0)
     assert m.resolution == 2.0
     datum = m.origin[2]
     assert 240 < datum < 250 and m.ground.min() == 0.0
@@ -295,29 +295,29 @@ def test_refusals_of_geotiff(tmp_path):
     values = np.zeros((10, 10), np.float32)
     bare = write_tif(tmp_path / "bare.tif", values, None, from_origin(E0, N0 + 10, 1, 1))
     with pytest.raises(MapError, match="has no CRS"):
-        geoimport.geotiff_to_map(bare)
+        raster_import.geotiff_to_map(bare)
     text = tmp_path / "notes.tif"
     text.write_text("not a raster")
     with pytest.raises(MapError, match="not a readable GeoTIFF"):
-        geoimport.geotiff_to_map(text)
+        raster_import.geotiff_to_map(text)
     with pytest.raises(MapError, match="no such DSM"):
-        geoimport.geotiff_to_map(tmp_path / "missing.tif")
+        raster_import.geotiff_to_map(tmp_path / "missing.tif")
     empty = write_tif(tmp_path / "empty.tif", np.full((10, 10), -1.0, np.float32), "EPSG:32641",
                       from_origin(E0, N0 + 10, 1, 1), -1.0)
     with pytest.raises(MapError, match="no valid"):
-        geoimport.geotiff_to_map(empty)
+        raster_import.geotiff_to_map(empty)
     with pytest.raises(MapError, match="cells, more than the limit"):
-        geoimport.geotiff_to_map(utm_dsm(tmp_path), resolution_m=0.001)
+        raster_import.geotiff_to_map(utm_dsm(tmp_path), resolution_m=0.001)
     with pytest.raises(InputError, match="--resolution"):
-        geoimport.geotiff_to_map(utm_dsm(tmp_path), resolution_m=-1.0)
+        raster_import.geotiff_to_map(utm_dsm(tmp_path), resolution_m=-1.0)
     far = write_tif(tmp_path / "far.tif", np.zeros((10, 10), np.float32), "EPSG:32641",
                     from_origin(E0 + 5000, N0 + 10, 1, 1))
     with pytest.raises(MapError, match="DTM has no valid cells over the area of the DSM"):
-        geoimport.geotiff_to_map(utm_dsm(tmp_path), far)
+        raster_import.geotiff_to_map(utm_dsm(tmp_path), far)
     world = write_tif(tmp_path / "world.tif", np.zeros((10, 20), np.float32), "EPSG:4326",
                       from_origin(-180, 90, 18, 18))
     with pytest.raises(MapError, match="too much of the Earth"):
-        geoimport.geotiff_to_map(world, resolution_m=1000.0)
+        raster_import.geotiff_to_map(world, resolution_m=1000.0)
 
 
 # --------------------------------------------------------------------------- CLI and real data
@@ -362,8 +362,8 @@ def test_cli_from_geotiff(tmp_path, capsys):
 def test_real_openstreetmap_extract_converts(tmp_path):
     """A real Overpass export of the Ural Federal University blocks (tests/data/README.md)."""
     path = DATA / "urfu_buildings.geojson"
-    data = geoimport.read_geojson(path)
-    m, report = geoimport.geojson_to_map(data, name=str(path), resolution_m=1.0)
+    data = osm_buildings.read_geojson(path)
+    m, report = geojson_import.geojson_to_map(data, name=str(path), resolution_m=1.0)
     assert (report.used, report.from_height, report.from_levels, report.guessed) == (41, 19, 16, 6)
     assert report.skipped == {}
     # The six untagged ones (all building=yes) take the median of the file's 35 known heights.
@@ -405,8 +405,8 @@ def test_real_openstreetmap_extract_plans_and_uploads_to_the_mock_end_to_end(
         tmp_path, capsys, mock_factory):
     """The real extract, through `ecoflight-map from-geojson` and the real pipeline, to the
     mock over MAVSDK: from open ground at the south-west corner across the campus."""
-    from ecoflight_companion.vehicle import link
-    from ecoflight_companion.service import pipeline
+    from ecoflight_companion.vehicle.mission_transfer import compare_missions
+    from ecoflight_companion.service import upload_flow, upload_request
     from ecoflight_companion.vehicle.mission_files import read_plan
 
     out = tmp_path / "urfu.npz"
@@ -433,7 +433,7 @@ def test_real_openstreetmap_extract_plans_and_uploads_to_the_mock_end_to_end(
     home = maps.enu_to_geodetic(m, home_x, home_y, maps.ground_at(m, home_x, home_y))
 
     mock = mock_factory("px4", home=home)
-    result = pipeline.run(pipeline.UploadRequest(map_path=out, goal_m=goal_m, url=mock.mavsdk_url,
+    result = upload_flow.run(upload_request.UploadRequest(map_path=out, goal_m=goal_m, url=mock.mavsdk_url,
                                                  out=tmp_path))
     assert result.verified and result.uploaded and result.flavour == "px4"
     assert abs(result.start_m[0] - home_x) <= 1.0 and abs(result.start_m[1] - home_y) <= 1.0
@@ -442,7 +442,7 @@ def test_real_openstreetmap_extract_plans_and_uploads_to_the_mock_end_to_end(
     planned = read_plan(result.plan_path)
     stored = mock.mission_items()
     assert len(planned.items) == len(stored) == len(result.mission.items) > 3
-    assert link.compare_missions(planned.items, stored, "px4") == []
+    assert compare_missions(planned.items, stored, "px4") == []
     assert [(i.command, i.frame, i.x, i.y) for i in planned.items] == \
         [(i.command, i.frame, i.x, i.y) for i in stored]
     # The last waypoint is the goal, at its height above home (relative altitude).
@@ -484,7 +484,7 @@ def footprints_in_map(m: maps.ObstacleMap, data: dict) -> list[tuple]:
         x, y, _ = maps.geodetic_to_enu(m, lon_lat[:, 1], lon_lat[:, 0], m.origin[2])
         return np.column_stack([x, y])
 
-    buildings, _ = geoimport.guess_heights(geoimport.collect_buildings(data)[0])
+    buildings, _ = osm_heights.guess_heights(osm_buildings.collect_buildings(data)[0])
     return [(shapely.transform(b.shape, to_map), b) for b in buildings]
 
 
@@ -527,7 +527,7 @@ def thin_and_odd_features() -> list[dict]:
 @pytest.mark.parametrize("resolution_m", [0.5, 1.0, 2.0, 5.0])
 def test_footprints_are_covered_by_their_cells_at_every_resolution(resolution_m):
     data = {"type": "FeatureCollection", "features": thin_and_odd_features()}
-    m, report = geoimport.geojson_to_map(data, resolution_m=resolution_m, margin_m=3.0)
+    m, report = geojson_import.geojson_to_map(data, resolution_m=resolution_m, margin_m=3.0)
     assert_every_footprint_covered(m, data, 5)
     # The 0.3 x 0.3 m mast stands in at least one cell, at its full height, at any resolution.
     assert m.heights.max() == 25.0
@@ -540,7 +540,7 @@ def test_thin_structures_vanish_under_the_old_cell_centre_rule():
     import rasterio.features
 
     data = {"type": "FeatureCollection", "features": thin_and_odd_features()}
-    m, report = geoimport.geojson_to_map(data, resolution_m=2.0, margin_m=3.0)
+    m, report = geojson_import.geojson_to_map(data, resolution_m=2.0, margin_m=3.0)
     (wall, _), _, _, (mast, _), _ = footprints_in_map(m, data)
     transform = rasterio.Affine(2.0, 0, 0, 0, -2.0, m.ny * 2.0)
     by_centre = np.flipud(rasterio.features.rasterize([(wall, 1), (mast, 1)], out_shape=(m.ny, m.nx),
@@ -599,7 +599,7 @@ def relation_features() -> list[dict]:
 def test_building_relations_are_assembled_from_member_ways():
     data = {"type": "FeatureCollection", "features": relation_features()}
     lon1, lat1 = geo(W, D)
-    m, report = geoimport.geojson_to_map(data, bbox=(LAT0, LON0, lat1, lon1))
+    m, report = geojson_import.geojson_to_map(data, bbox=(LAT0, LON0, lat1, lon1))
     expected = np.zeros((D, W), np.float32)
     expected[2:10, 2:12] = 21.0  # the block ...
     expected[4:8, 5:9] = 0.0  # ... round its courtyard
@@ -641,11 +641,11 @@ def relations_as_member_ways(data: dict) -> tuple[dict, int]:
 def test_real_relations_given_as_member_ways_make_the_same_map():
     """The Malmö extract's 15 building relations, re-written as member ways (two per
     ring): assembled, they block exactly the cells the assembled originals block."""
-    data = geoimport.read_geojson(DATA / "malmo_mollan_buildings.geojson")
+    data = osm_buildings.read_geojson(DATA / "malmo_mollan_buildings.geojson")
     as_members, relations = relations_as_member_ways(data)
     assert relations == 15
-    m, report = geoimport.geojson_to_map(data, resolution_m=2.0)
-    m2, report2 = geoimport.geojson_to_map(as_members, resolution_m=2.0)
+    m, report = geojson_import.geojson_to_map(data, resolution_m=2.0)
+    m2, report2 = geojson_import.geojson_to_map(as_members, resolution_m=2.0)
     assert report2.relations == 15 and report.relations == 0
     assert report2.used == report.used == 1014 and report2.skipped == report.skipped == {}
     assert m2.origin == m.origin
@@ -656,13 +656,13 @@ def test_real_relations_given_as_member_ways_make_the_same_map():
 
 
 def test_guessed_heights_come_from_the_same_file():
-    b = geoimport.Building
+    b = osm_heights.Building
     known = ([b(None, h, False, "height", "apartments", "") for h in (14, 16, 17, 30)]
              + [b(None, h, False, "levels", "yes", "") for h in (3.2, 3.2, 6.4)]
              + [b(None, 40.0, False, "height", "church", "")])
     unknown = [b(None, np.nan, False, "guessed", kind, "") for kind in
                ("apartments", "apartments", "yes", "church", "house")]
-    done, guesses = geoimport.guess_heights(known + unknown)
+    done, guesses = osm_heights.guess_heights(known + unknown)
     heights = [x.height_m for x in done[len(known):]]
     everything = np.median([14, 16, 17, 30, 3.2, 3.2, 6.4, 40])
     # apartments: their own median; yes names no type and a single church is too few:
@@ -672,9 +672,10 @@ def test_guessed_heights_come_from_the_same_file():
         ("apartments", 2, "type", 4), ("yes", 1, "all", 8), ("church", 1, "all", 8),
         ("house", 1, "all", 8)]
     # Too little to learn from: the documented fallback; or the caller's fixed height.
-    done, guesses = geoimport.guess_heights(known[:2] + unknown[:1])
-    assert done[-1].height_m == geoimport.FALLBACK_HEIGHT_M == 20.0 and guesses[0].basis == "fallback"
-    done, guesses = geoimport.guess_heights(known + unknown, default_height_m=9.0)
+    done, guesses = osm_heights.guess_heights(known[:2] + unknown[:1])
+    assert done[-1].height_m == osm_heights.FALLBACK_HEIGHT_M == 20.0
+    assert guesses[0].basis == "fallback"
+    done, guesses = osm_heights.guess_heights(known + unknown, default_height_m=9.0)
     assert {x.height_m for x in done[len(known):]} == {9.0} and guesses[0].basis == "given"
 
 
@@ -704,10 +705,10 @@ def test_malmo_extract_guesses_from_its_tagged_blocks_and_marks_the_cells(tmp_pa
 ])
 def test_every_building_of_the_real_extracts_is_in_the_map_at_its_footprint_or_larger(
         name, resolution_m, buildings, relations_present):
-    data = geoimport.read_geojson(DATA / name)
+    data = osm_buildings.read_geojson(DATA / name)
     ids = [f["properties"].get("@id", f.get("id", "")) for f in data["features"]]
     assert sum(str(i).startswith("relation/") for i in ids) == relations_present
-    m, report = geoimport.geojson_to_map(data, name=name, resolution_m=resolution_m)
+    m, report = geojson_import.geojson_to_map(data, name=name, resolution_m=resolution_m)
     assert report.used == buildings
     assert_every_footprint_covered(m, data, buildings)
     if name == "hanoi_buildings.geojson":  # mostly untagged heights, and no building lost

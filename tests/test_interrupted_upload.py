@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from ecoflight_companion.vehicle import link
+from ecoflight_companion.vehicle.mission_transfer import compare_missions
 from ecoflight_companion.vehicle.upload_intent import Intent, intent_path, pending_intents, write_intent
 from sitl_mock import MockAutopilot, free_udp_port
 
@@ -77,7 +77,7 @@ def test_kill_9_mid_upload_is_repaired_by_the_next_start(slow_ardupilot, tmp_pat
     first.stdout.close()
     first.stderr.close()
     time.sleep(1.0)
-    assert link.compare_missions(before, held(mock), "ardupilot"), (
+    assert compare_missions(before, held(mock), "ardupilot"), (
         "the kill came too late or too early: the vehicle's mission did not change")
     assert pending_intents(out), "no upload record was left for the next start"
     mock.set_faults(latency_s=0.0)
@@ -87,7 +87,7 @@ def test_kill_9_mid_upload_is_repaired_by_the_next_start(slow_ardupilot, tmp_pat
     assert second.returncode == 0, stderr
     summary = json.loads(stdout)
     assert any("cut short and left a mixed mission" in w for w in summary["warnings"]), summary
-    assert not link.compare_missions(before, held(mock), "ardupilot")  # the previous, whole
+    assert not compare_missions(before, held(mock), "ardupilot")  # the previous, whole
     assert not pending_intents(out)
 
 
@@ -134,5 +134,5 @@ def test_another_vehicles_record_is_left_alone_and_its_mission_never_put_here(
     assert run.returncode == 0, stderr
     warnings = json.loads(stdout)["warnings"]
     assert any(w.startswith(f"left the record {record}") for w in warnings), warnings
-    assert not link.compare_missions(before, held(mock), "ardupilot")  # untouched
+    assert not compare_missions(before, held(mock), "ardupilot")  # untouched
     assert pending_intents(out) == [record]  # kept for its own vehicle's next start

@@ -1,4 +1,5 @@
-"""link.py: equal-meaning comparison, and real MAVSDK against the mock over UDP."""
+"""The link (link.py, mission_transfer.py): equal-meaning comparison, and real MAVSDK against
+the mock over UDP."""
 
 import asyncio
 import dataclasses
@@ -6,23 +7,23 @@ import time
 
 import pytest
 
-from ecoflight_companion.vehicle import link
 from ecoflight_companion.errors import LinkError
-from ecoflight_companion.vehicle.mission import MissionItem
+from ecoflight_companion.vehicle import link, mission_transfer
+from ecoflight_companion.vehicle.mission_item import MissionItem, mission_item
 from sitl_mock import free_udp_port
 
 NAN = float("nan")
 
 
 def _waypoint(seq: int, z: float = 30.0, frame: int = 6, current: int = 0) -> MissionItem:
-    return MissionItem(seq, frame, 16, current, 1, 0.0, 2.0, 0.0, NAN,
-                       473977420 + 100 * seq, 85455940, z)
+    return mission_item(16, seq=seq, frame=frame, current=current, param2=2.0, param4=NAN,
+                        x=473977420 + 100 * seq, y=85455940, z=z)
 
 
 def _mission() -> list[MissionItem]:
-    home = MissionItem(0, 0, 16, 1, 1, 0.0, 0.0, 0.0, 0.0, 473977420, 85455940, 488.0)
-    speed = MissionItem(1, 2, 178, 0, 1, 1.0, 9.5, -1.0, 0.0, 0, 0, 0.0)
-    land = MissionItem(4, 6, 21, 0, 1, 0.0, 0.0, 0.0, NAN, 473977720, 85455940, 0.0)
+    home = mission_item(16, frame=0, current=1, x=473977420, y=85455940, z=488.0)
+    speed = mission_item(178, seq=1, frame=2, param1=1.0, param2=9.5, param3=-1.0)
+    land = mission_item(21, seq=4, frame=6, param4=NAN, x=473977720, y=85455940)
     return [home, speed, _waypoint(2), _waypoint(3, z=41.5), land]
 
 
@@ -35,22 +36,22 @@ def test_echoed_frames_dropped_current_and_float32_rounding_are_equal():
     # the INT frame echoed as its float twin, the altitude through float32
     back[2] = dataclasses.replace(back[2], frame=3, z=30.0 + 1e-6)
     back[1] = dataclasses.replace(back[1], frame=0)  # a DO command's frame carries nothing
-    assert link.compare_missions(sent, back, "px4") == []
+    assert mission_transfer.compare_missions(sent, back, "px4") == []
 
 
 def test_a_moved_waypoint_a_changed_command_and_a_missing_item_are_differences():
     sent = _mission()
     moved = list(sent)
     moved[3] = dataclasses.replace(sent[3], z=42.5)
-    assert link.compare_missions(sent, moved, "px4") == ["item 3 z: 41.5 != 42.5"]
+    assert mission_transfer.compare_missions(sent, moved, "px4") == ["item 3 z: 41.5 != 42.5"]
     other = list(sent)
     other[4] = dataclasses.replace(sent[4], command=20)
-    assert any("command" in d for d in link.compare_missions(sent, other, "px4"))
-    assert link.compare_missions(sent, sent[:-1], "px4") == [
+    assert any("command" in d for d in mission_transfer.compare_missions(sent, other, "px4"))
+    assert mission_transfer.compare_missions(sent, sent[:-1], "px4") == [
         "the vehicle holds 4 items, 5 were sent"]
     shifted = list(sent)
     shifted[2] = dataclasses.replace(sent[2], x=sent[2].x + 1)
-    assert link.compare_missions(sent, shifted, "ardupilot") == [
+    assert mission_transfer.compare_missions(sent, shifted, "ardupilot") == [
         f"item 2 x: {sent[2].x} != {sent[2].x + 1}"]
 
 
@@ -60,15 +61,15 @@ def test_ardupilot_home_item_and_unstored_params_are_aside_but_px4_compares_them
     back[0] = dataclasses.replace(sent[0], x=sent[0].x + 5000, z=492.0)  # its own home
     back[2] = dataclasses.replace(sent[2], param2=0.0, param4=0.0)  # ArduCopter keeps param1 only
     back[3] = dataclasses.replace(sent[3], z=41.504)  # centimetre storage
-    assert link.compare_missions(sent, back, "ardupilot") == []
-    px4 = link.compare_missions(sent, back, "px4")
+    assert mission_transfer.compare_missions(sent, back, "ardupilot") == []
+    px4 = mission_transfer.compare_missions(sent, back, "px4")
     assert any(d.startswith("item 0 ") for d in px4)
     assert "item 2 param2: 2.0 != 0.0" in px4
 
 
 def test_items_convert_to_mavsdk_and_back_unchanged():
     for item in _mission():
-        assert link.from_mavsdk(link.to_mavsdk(item)) == item
+        assert mission_transfer.from_mavsdk(mission_transfer.to_mavsdk(item)) == item
 
 
 # -- no autopilot ------------------------------------------------------------
@@ -101,10 +102,10 @@ def test_telemetry_upload_download_and_clear_against_the_mock(mock_factory, flav
     async def session():
         async with await link.connect(f"udpin://127.0.0.1:{mock.out[1]}", timeout_s=5) as vehicle:
             state = await vehicle.state()
-            await vehicle.upload_mission(sent, fractions.append)
-            back = await vehicle.download_mission()
-            await vehicle.clear_mission()
-            return vehicle.flavour, state, back, await vehicle.download_mission()
+            await vehicle.missions.upload(sent, fractions.append)
+            back = await vehicle.missions.download()
+            await vehicle.missions.clear()
+            return vehicle.flavour, state, back, await vehicle.missions.download()
 
     flavour_seen, state, back, cleared = asyncio.run(session())
     assert flavour_seen == flavour
@@ -114,7 +115,7 @@ def test_telemetry_upload_download_and_clear_against_the_mock(mock_factory, flav
     assert state.relative_alt_m == pytest.approx(0.0, abs=0.05)
     assert state.battery.remaining_fraction == pytest.approx(mock.snapshot().battery_pct / 100)
     assert fractions[-1] == pytest.approx(1.0) and fractions == sorted(fractions)
-    assert link.compare_missions(sent, back, flavour) == []
+    assert mission_transfer.compare_missions(sent, back, flavour) == []
     # ArduPilot keeps its home in item 0 even when cleared.
     assert len(cleared) == (1 if flavour == "ardupilot" else 0)
 

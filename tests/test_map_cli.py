@@ -90,7 +90,7 @@ def test_info_refuses_a_malformed_map(tmp_path):
 )
 def test_generate_refuses_bad_input(tmp_path, args, fragment):
     options = {"--density": "0.5", "--size": "20x20x10", "-o": str(tmp_path / "out.npz")}
-    options.update(dict(zip(args[::2], args[1::2])))
+    options.update(dict(zip(args[::2], args[1::2], strict=True)))
     result = ecoflight_map("generate", *[item for pair in options.items() for item in pair])
     assert_refused(result, fragment)
     assert not (tmp_path / "out.npz").exists()
@@ -143,7 +143,7 @@ def test_another_module_can_register_a_subcommand(tmp_path, monkeypatch, capsys)
 )
 def test_generate_refuses_extremes_in_one_sentence(tmp_path, args, fragment):
     options = {"--density": "0.5", "--size": "20x20x10", "-o": str(tmp_path / "out.npz")}
-    options.update(dict(zip(args[::2], args[1::2])))
+    options.update(dict(zip(args[::2], args[1::2], strict=True)))
     result = ecoflight_map("generate", *[item for pair in options.items() for item in pair])
     assert_refused(result, fragment)
     assert not (tmp_path / "out.npz").exists()

@@ -313,7 +313,7 @@ def test_cells_and_metres():
     assert maps.enu_to_cell(m, -0.1, 0.0, 0.0) == (-1, 0, 0)
     ix, iy, iz = np.arange(20), np.arange(20) % 10, np.arange(20) * 3
     back = maps.enu_to_cell(m, *maps.cell_to_enu(m, ix, iy, iz))
-    assert all(np.array_equal(a, b) for a, b in zip(back, (ix, iy, iz)))
+    assert all(np.array_equal(a, b) for a, b in zip(back, (ix, iy, iz), strict=True))
     assert back[0].dtype == np.int64
     assert type(maps.cell_to_enu(m, 1, 2, 3)[0]) is float
     assert type(maps.enu_to_cell(m, 1.0, 2.0, 3.0)[0]) is int
@@ -325,7 +325,7 @@ def test_geodetic_round_trip_within_a_centimetre_over_5_km():
     x, y, z = rng.uniform(-5000, 5000, 500), rng.uniform(-5000, 5000, 500), rng.uniform(-10, 500, 500)
     lat, lon, alt = maps.enu_to_geodetic(m, x, y, z)
     back = maps.geodetic_to_enu(m, lat, lon, alt)
-    assert max(np.max(np.abs(b - a)) for a, b in zip((x, y, z), back)) < 0.01
+    assert max(np.max(np.abs(b - a)) for a, b in zip((x, y, z), back, strict=True)) < 0.01
     assert maps.enu_to_geodetic(m, 0.0, 0.0, 0.0) == pytest.approx((41.8765, -87.6340, 181.0))
     north_lat, north_lon, _ = maps.enu_to_geodetic(m, 0.0, 1000.0, 0.0)
     assert north_lat - 41.8765 == pytest.approx(1000 / 111_090, rel=2e-3)  # metres per degree at 42 N

@@ -10,13 +10,8 @@ from pymavlink import mavutil
 from ecoflight_companion import maps
 from ecoflight_companion.errors import MissionError
 from ecoflight_companion.maps import ObstacleMap
-from ecoflight_companion.vehicle.mission import (
-    DEFAULT_MAX_ITEMS,
-    Mission,
-    MissionItem,
-    build_mission,
-    to_dege7,
-)
+from ecoflight_companion.vehicle.mission import DEFAULT_MAX_ITEMS, Mission, build_mission
+from ecoflight_companion.vehicle.mission_item import MissionItem, mission_item, to_dege7
 
 mav = mavutil.mavlink
 ORIGIN = (47.397742, 8.545594, 488.0)
@@ -110,7 +105,7 @@ def test_item_sequence_item_by_item(the_map, home, flavour, end):
     assert params(speed) == (mav.SPEED_TYPE_GROUNDSPEED, SPEED_MPS, -1, 0)
     assert (speed.x, speed.y, speed.z) == (0, 0, 0)
 
-    for item, (x, y, z) in zip(waypoints, WAYPOINTS):
+    for item, (x, y, z) in zip(waypoints, WAYPOINTS, strict=True):
         assert (item.x, item.y) == latlon_e7(x, y, z)
         assert item.z == pytest.approx(z - HOME_GROUND_M, abs=1e-5)
         assert params(item) == (0, 3.0, 0, NAN)
@@ -173,11 +168,13 @@ def test_summary_carries_the_plan(the_map, home):
 
 
 def test_item_holds_what_the_wire_holds():
-    a = MissionItem(0, 6, 16, 1, 1, 0.0, 2.0, 0.0, float("nan"), 473977420, 85455940, 30.1)
-    b = MissionItem(0, 6, 16, 1, 1, 0, 2, 0, float("nan"), 473977420.0, 85455940, 30.1)
+    a = MissionItem(seq=0, frame=6, command=16, current=1, autocontinue=1, param1=0.0,
+                    param2=2.0, param3=0.0, param4=float("nan"), x=473977420, y=85455940, z=30.1)
+    b = mission_item(16, frame=6, current=1, param1=0, param2=2, param3=0, param4=float("nan"),
+                     x=473977420.0, y=85455940, z=30.1)
     assert a.z == float(np.float32(30.1)) != 30.1
     assert a == b and hash(a) == hash(b) and isinstance(b.x, int)
-    assert a != MissionItem(0, 6, 16, 1, 1, 0.0, 2.0, 0.0, 0.0, 473977420, 85455940, 30.1)
+    assert a != mission_item(16, frame=6, current=1, param2=2.0, x=473977420, y=85455940, z=30.1)
 
 
 def test_home_is_rounded_as_mavlink_carries_it(the_map, home):

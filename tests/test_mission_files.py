@@ -15,22 +15,25 @@ from pymavlink.dialects.v20 import common as mavlink2
 from test_mission import SPEED_MPS, WAYPOINTS, city, home  # noqa: F401, F811 (a fixture)
 
 from ecoflight_companion.errors import MissionError
-from ecoflight_companion.vehicle.mission import MISSION_ITEM_FIELDS, MissionItem, build_mission, home_item
+from ecoflight_companion.vehicle.mission import build_mission, home_item
 from ecoflight_companion.vehicle.mission_files import (
-    default_mission_path,
-    goal_text,
-    mission_file_names,
     parse_plan,
     parse_waypoints,
     plan_text,
     read_mission_file,
     read_plan,
     read_waypoints,
-    reserve_mission_path,
     waypoints_text,
     write_mission_file,
     write_plan,
     write_waypoints,
+)
+from ecoflight_companion.vehicle.mission_item import MISSION_ITEM_FIELDS, MissionItem
+from ecoflight_companion.vehicle.mission_paths import (
+    default_mission_path,
+    goal_text,
+    mission_file_names,
+    reserve_mission_path,
 )
 
 mav = mavlink2
@@ -216,7 +219,8 @@ def test_mavwp_reads_our_waypoints(tmp_path, missions, case):
         else:
             assert abs(w.x - item.x / 1e7) <= 1e-7 and abs(w.y - item.y / 1e7) <= 1e-7
         assert abs(w.z - item.z) <= 0.01
-        for got, sent in zip((w.param1, w.param2, w.param3, w.param4), item.params):
+        got_params = (w.param1, w.param2, w.param3, w.param4)
+        for got, sent in zip(got_params, item.params, strict=True):
             assert (math.isnan(got) and math.isnan(sent)) or got == sent
 
 
@@ -418,7 +422,7 @@ def test_reserve_creates_the_file_so_two_runs_never_share_a_name(tmp_path, missi
 
 
 def test_output_paths_keep_the_dots_of_out_and_of_the_goal(tmp_path):
-    from ecoflight_companion.service.pipeline import UploadRequest, output_paths
+    from ecoflight_companion.service.upload_request import UploadRequest, output_paths
 
     named = output_paths(UploadRequest("maps/city.npz", (574.5, 574.5, 30),
                                        out=tmp_path / "route_v1.2.plan"))

@@ -10,16 +10,13 @@ from ecoflight_companion import energy, maps
 from ecoflight_companion.errors import NoPathError, PlanInputError
 from ecoflight_companion.planning.lattice import MOVES
 from ecoflight_companion.planning import ALGORITHMS, plan
-from ecoflight_companion.planning.astar import (
-    heuristic_vertices,
-    lattice_search,
-    octant_vertices,
-)
+from ecoflight_companion.planning.astar import lattice_search
+from ecoflight_companion.planning.heuristic import heuristic_vertices, octant_vertices
 from ecoflight_companion.planning.baselines import lattice_line
 from ecoflight_companion.planning.ecoflight import GAP_TOLERANCE, speed_gap_bound
 from ecoflight_companion.planning.problem import make_problem, path_cost
 from ecoflight_companion.planning.result import flown
-from ecoflight_companion.planning.waypoints import keepout, segment_is_clear
+from ecoflight_companion.planning.clearance import keepout, segment_is_clear
 from ecoflight_companion.planning.costs import edge_cost_table
 
 MODELS = {name: energy.energy_model(name) for name in ("rotorcraft", "paper")}
@@ -336,7 +333,7 @@ def test_a_map_file_with_only_heights_and_resolution_plans(tmp_path):
 
 def test_the_speed_gap_bound_is_certified_and_small_without_wind():
     checked = 0
-    for city, occ, start, goal, model, wind, speed, table, expected in small_cases(12, seed=4):
+    for city, occ, start, goal, model, wind, speed, _table, _expected in small_cases(12, seed=4):
         problem = make_problem(city, centre(city, start), centre(city, goal), model,
                                clearance_m=1.0, margin_m=0.0, wind=wind)
         found = problem.full_search(problem.energy_table(speed))

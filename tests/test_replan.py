@@ -179,7 +179,7 @@ def test_a_search_stopped_and_resumed_pops_as_one_never_stopped():
 @pytest.mark.parametrize("seed", [5])
 def test_the_race_costs_what_dijkstra_says(seed):
     rng = np.random.default_rng(seed)
-    for case in range(4):
+    for _ in range(4):
         city = maps.random_city(12, 11, 9, 0.4, seed=int(rng.integers(1 << 30)),
                                 footprint_cells=(1, 3))
         occ = maps.occupancy(city, clearance_m=1.0, margin_m=0.0)

@@ -13,11 +13,13 @@ from pymavlink.dialects.v20 import common as mav
 from ecoflight_companion import maps
 
 from ecoflight_companion.vehicle import link
+from ecoflight_companion.vehicle.mission_transfer import compare_missions
 
-from ecoflight_companion.service import pipeline
+from ecoflight_companion.service import upload_flow
+from ecoflight_companion.service.upload_request import Step, UploadRequest
 from ecoflight_companion.cli.upload import main
 from ecoflight_companion.errors import LinkError
-from ecoflight_companion.vehicle.mission import MISSION_ITEM_FIELDS, MissionItem, to_dege7
+from ecoflight_companion.vehicle.mission_item import MISSION_ITEM_FIELDS, MissionItem, to_dege7
 from ecoflight_companion.vehicle.mission_files import read_plan
 from sitl_mock import Faults, free_udp_port
 
@@ -75,10 +77,10 @@ def hold(mock, items: list[MissionItem]) -> None:
     """Give the mock a mission through our own link (real MAVSDK)."""
     async def put():
         async with await link.connect(url(mock), timeout_s=5) as vehicle:
-            await vehicle.upload_mission(items)
+            await vehicle.missions.upload(items)
 
     asyncio.run(put())
-    assert not link.compare_missions(items, held(mock), mock.flavour.name)
+    assert not compare_missions(items, held(mock), mock.flavour.name)
 
 
 def held(mock) -> list[MissionItem]:
@@ -101,7 +103,7 @@ def test_verified_upload_the_vehicle_and_the_files_hold_the_planned_items(
     planned = read_plan(tmp_path / "m.plan")
     assert planned.flavour == flavour
     assert len(planned.items) == summary["mission_items"] == len(mock.mission_items())
-    assert link.compare_missions(planned.items, held(mock), flavour) == []
+    assert compare_missions(planned.items, held(mock), flavour) == []
     # WPL line 0 is home: ArduPilot's item 0 itself, for PX4 a line before the items.
     loader = mavwp.MAVWPLoader()
     assert loader.load(str(tmp_path / "m.waypoints")) == len(planned.items) + (flavour == "px4")
@@ -205,7 +207,7 @@ def test_a_goal_walled_in_exits_3_with_one_sentence_and_uploads_nothing(
     assert len(errors) == 1 and "Traceback" not in err
     assert errors[0].startswith("error: No path from start to goal: the goal at (45, 45, 11) m "
                                 "is enclosed by obstacles") and errors[0].endswith(".")
-    assert link.compare_missions(before, held(mock), "px4") == []  # nothing was sent
+    assert compare_missions(before, held(mock), "px4") == []  # nothing was sent
     assert not out.exists()  # and nothing planned, so no mission files
 
 
@@ -223,8 +225,8 @@ def test_a_rejected_upload_exits_5_keeps_the_files_and_the_previous_mission(
     assert code == 5, err
     assert str(tmp_path / "r.plan") in err and str(tmp_path / "r.backup.plan") in err
     assert (tmp_path / "r.plan").exists() and (tmp_path / "r.waypoints").exists()
-    assert link.compare_missions(before, read_plan(tmp_path / "r.backup.plan").items, flavour) == []
-    assert link.compare_missions(before, held(mock), flavour) == []
+    assert compare_missions(before, read_plan(tmp_path / "r.backup.plan").items, flavour) == []
+    assert compare_missions(before, held(mock), flavour) == []
 
 
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
@@ -236,22 +238,22 @@ def test_a_link_dying_mid_upload_is_a_link_error_and_the_previous_mission_is_bac
     mock.set_faults(stall_after_items=2)
     steps = []
 
-    def revive_when_restoring(step: pipeline.Step) -> None:
+    def revive_when_restoring(step: Step) -> None:
         steps.append(step.name)
         if step.name == "restore":  # the upload has been given up: the link comes back
             mock.set_faults(stall_after_items=None)
 
-    request = pipeline.UploadRequest(map_path=city, goal_m=(110.0, 70.0, 15.0), url=url(mock),
+    request = UploadRequest(map_path=city, goal_m=(110.0, 70.0, 15.0), url=url(mock),
                                      out=tmp_path / "d.plan", timeout_s=1.0)
     with pytest.raises(LinkError) as caught:
-        pipeline.run(request, revive_when_restoring)
+        upload_flow.run(request, revive_when_restoring)
     message = str(caught.value)
     assert caught.value.exit_code == 5 and "stopped taking mission items" in message
     assert "previous mission" in message and "NOT" not in message
     assert str(tmp_path / "d.plan") in message and str(tmp_path / "d.backup.plan") in message
     assert (tmp_path / "d.plan").exists() and (tmp_path / "d.backup.plan").exists()
     assert "upload" in steps and "verify" not in steps
-    assert link.compare_missions(before, held(mock), flavour) == []
+    assert compare_missions(before, held(mock), flavour) == []
 
 
 def test_twenty_percent_packet_loss_still_verifies(capsys, city, mock_factory, tmp_path):
@@ -260,7 +262,7 @@ def test_twenty_percent_packet_loss_still_verifies(capsys, city, mock_factory, t
                                 "--out", str(tmp_path))
     assert code == 0, err
     assert summary["verified"]
-    assert link.compare_missions(read_plan(summary["plan_file"]).items, held(mock),
+    assert compare_missions(read_plan(summary["plan_file"]).items, held(mock),
                                  "ardupilot") == []
     assert mock.stats.dropped_in > 0 and mock.stats.dropped_out > 0
 
@@ -309,8 +311,8 @@ def test_a_mission_read_back_altered_exits_6_keeps_the_files_and_puts_the_previo
     assert str(tmp_path / "v.plan") in message and str(tmp_path / "v.backup.plan") in message
     sent = read_plan(tmp_path / "v.plan").items
     assert len(sent) > 3 and (tmp_path / "v.waypoints").exists()
-    assert link.compare_missions(before, read_plan(tmp_path / "v.backup.plan").items, flavour) == []
-    assert link.compare_missions(before, held(mock), flavour) == []
+    assert compare_missions(before, read_plan(tmp_path / "v.backup.plan").items, flavour) == []
+    assert compare_missions(before, held(mock), flavour) == []
     assert mock.faults.alter_upload_z_m is None  # one upload only: the restore was stored as sent
 
 
@@ -368,4 +370,4 @@ def test_a_plan_with_a_corner_it_cannot_cut_clear_exits_3_and_is_not_uploaded(
     message = err.strip().splitlines()[-1]
     assert message.startswith("error: the least-energy path has 1 corner(s) whose cut"), message
     assert "could not be kept 1 m beside and 2 m over the buildings" in message
-    assert link.compare_missions(before, held(mock), "px4") == []  # nothing was sent
+    assert compare_missions(before, held(mock), "px4") == []  # nothing was sent

@@ -8,16 +8,10 @@ from ecoflight_companion import energy, maps
 from ecoflight_companion.planning.lattice import MOVES
 from ecoflight_companion.planning import make_problem
 from ecoflight_companion.planning.astar import lattice_search
-from ecoflight_companion.planning.waypoints import (
-    corner_chord,
-    flight_cells,
-    is_collinear,
-    keepout,
-    refine_waypoints,
-    segment_is_clear,
-    simplify,
-    supercover,
-)
+from ecoflight_companion.planning.clearance import keepout, segment_is_clear, supercover
+from ecoflight_companion.planning.corners import corner_chord, is_collinear
+from ecoflight_companion.planning.refine import refine_waypoints
+from ecoflight_companion.planning.waypoints import flight_cells, simplify
 
 
 def touches(a, b, voxel):
@@ -85,7 +79,7 @@ def test_simplify_keeps_clearance_and_never_raises_energy():
             cells = lattice_search(problem.occ, problem.start_cell, problem.goal_cell,
                                    problem.energy_table(speed)).cells
 
-            def energy_j(points):
+            def energy_j(points, model=model, speed=speed, wind=wind):
                 return model.path_energy_j(points, speed, wind)
 
             pinned = (len(cells) // 3,)

@@ -32,7 +32,7 @@ from ecoflight_companion.errors import EcoFlightError, NoPathError, PlanInputErr
 from ecoflight_companion.planning import ALGORITHMS, PlanResult, plan
 from ecoflight_companion.planning.problem import path_cost
 from ecoflight_companion.planning.result import flown
-from ecoflight_companion.planning.waypoints import segment_is_clear
+from ecoflight_companion.planning.clearance import segment_is_clear
 from ecoflight_companion.planning.costs import edge_cost_table
 
 #: Start/goal pairs drawn before a trial gives up on its city.
@@ -164,7 +164,7 @@ def is_legal(city: maps.ObstacleMap, occupancy: maps.Occupancy, cells: np.ndarra
     """Whether a path keeps to free voxels, under the planner's own rule.
 
     Every lattice step and every flown segment must be clear by
-    `waypoints.segment_is_clear` (every voxel the segment touches is free),
+    `clearance.segment_is_clear` (every voxel the segment touches is free),
     and every waypoint must be a voxel centre (where that rule applies).
     """
     cells = np.asarray(cells, dtype=np.int64).reshape(-1, 3)

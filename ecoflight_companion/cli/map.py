@@ -17,13 +17,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from ecoflight_companion import maps
-from ecoflight_companion.cli.common import (
-    ArgumentParser,
-    InputError,
-    check_range,
-    parse_floats,
-    run,
-)
+from ecoflight_companion.checks import check_range
+from ecoflight_companion.cli.common import ArgumentParser, InputError, parse_floats, run
 
 Handler = Callable[[argparse.Namespace], int]
 Configure = Callable[[argparse.ArgumentParser], Handler]

@@ -1,7 +1,8 @@
 """ecoflight-map from-geojson / from-geotiff: obstacle maps from OpenStreetMap and elevation rasters.
 
 Registered into `ecoflight_companion.cli.map` (listed in its
-`EXTENSION_MODULES`); the conversions themselves are in `geoimport`.
+`EXTENSION_MODULES`); the conversions themselves are in `maps.geojson_import`
+and `maps.raster_import`.
 """
 
 from __future__ import annotations
@@ -9,11 +10,12 @@ from __future__ import annotations
 import argparse
 
 from ecoflight_companion import maps
-
-from ecoflight_companion.maps import geoimport
-from ecoflight_companion.cli.common import check_range, parse_floats
+from ecoflight_companion.checks import check_range
+from ecoflight_companion.cli.common import parse_floats
 from ecoflight_companion.cli.map import Handler, check_grid_options, subcommand
-from ecoflight_companion.maps import DEFAULT_CEILING_AGL_M
+from ecoflight_companion.maps import DEFAULT_CEILING_AGL_M, geojson_import, raster_import
+from ecoflight_companion.maps.osm_buildings import read_geojson
+from ecoflight_companion.maps.osm_heights import DEFAULT_LEVEL_HEIGHT_M
 
 #: Largest building height, metres (the tallest, Burj Khalifa, is 828 m), and level height
 #: (a storey is 2-10 m; a hall 20 m): larger values are typos.
@@ -47,14 +49,13 @@ def _configure_geojson(parser: argparse.ArgumentParser) -> Handler:
     parser.add_argument("file", help="GeoJSON of buildings (Overpass turbo, osmium, osmtogeojson export)")
     parser.add_argument("--bbox", help="lat0,lon0,lat1,lon1: keep only this box (the map covers it)")
     parser.add_argument("--default-height", type=float,
-                        default=getattr(geoimport, "DEFAULT_HEIGHT_M", None),
                         help="one fixed height for every building without height or levels "
                              "tags, m (default: guessed from the file's tagged buildings)")
-    parser.add_argument("--level-height", type=float, default=geoimport.DEFAULT_LEVEL_HEIGHT_M,
-                        help=f"metres per building level (default {geoimport.DEFAULT_LEVEL_HEIGHT_M:g})")
-    parser.add_argument("--margin", type=float, default=geoimport.DEFAULT_MARGIN_M,
+    parser.add_argument("--level-height", type=float, default=DEFAULT_LEVEL_HEIGHT_M,
+                        help=f"metres per building level (default {DEFAULT_LEVEL_HEIGHT_M:g})")
+    parser.add_argument("--margin", type=float, default=geojson_import.DEFAULT_MARGIN_M,
                         help="open metres kept around the buildings without --bbox "
-                             f"(default {geoimport.DEFAULT_MARGIN_M:g})")
+                             f"(default {geojson_import.DEFAULT_MARGIN_M:g})")
     parser.add_argument("--datum-alt", type=float, default=0.0,
                         help="ground altitude, m AMSL, written to the origin (default 0)")
     _add_grid_options(parser)
@@ -70,8 +71,8 @@ def _from_geojson(args: argparse.Namespace) -> int:
     check_range(args.margin, "--margin", "metres", 0.0, MAX_MARGIN_M)
     check_range(args.datum_alt, "--datum-alt", "metres AMSL", *maps.ORIGIN_ALT_RANGE_M)
     bbox = tuple(parse_floats(args.bbox, "--bbox", 4)) if args.bbox else None
-    city, report = geoimport.geojson_to_map(
-        geoimport.read_geojson(args.file),
+    city, report = geojson_import.geojson_to_map(
+        read_geojson(args.file),
         name=args.file,
         resolution_m=args.resolution,
         bbox=bbox,
@@ -98,7 +99,7 @@ def _configure_geotiff(parser: argparse.ArgumentParser) -> Handler:
 
 def _from_geotiff(args: argparse.Namespace) -> int:
     check_grid_options(args.resolution, args.vertical_resolution, args.ceiling_agl)
-    city, report = geoimport.geotiff_to_map(
+    city, report = raster_import.geotiff_to_map(
         args.dsm,
         args.dtm,
         resolution_m=args.resolution,

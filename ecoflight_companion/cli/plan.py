@@ -20,20 +20,21 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from ecoflight_companion import energy, maps
+from ecoflight_companion.checks import check_keepout, check_wind
 from ecoflight_companion.cli.common import (
     PROFILE_HELP,
     ArgumentParser,
     add_keepout_options,
-    check_keepout,
-    check_wind,
     parse_floats,
     parse_speed,
     parse_triple,
+    require_extra,
     run,
 )
 from ecoflight_companion.errors import InputError, MissionError
 from ecoflight_companion.vehicle.mission import ENDINGS, FLAVOURS
-from ecoflight_companion.vehicle.mission_files import reserve_mission_path, write_mission_file
+from ecoflight_companion.vehicle.mission_files import write_mission_file
+from ecoflight_companion.vehicle.mission_paths import reserve_mission_path
 from ecoflight_companion.planning import ALGORITHMS, PlanResult, check_speed, plan
 
 EXIT_CODES = """exit status:
@@ -86,8 +87,8 @@ def write_mission(city: maps.ObstacleMap, map_path: str, model: energy.EnergyMod
                   wind: tuple[float, float], goal: tuple[float, float, float]) -> Path:
     """Write `result` as a mission taking off from the ground under its start; a
     directory --out gets a fresh name from the map and `goal` as given."""
-    # The pipeline pulls in MAVSDK: only when a mission is asked for.
-    from ecoflight_companion.service.pipeline import mission_for_plan
+    # service.prepare pulls in MAVSDK (through the link): only when a mission is asked for.
+    from ecoflight_companion.service.prepare import mission_for_plan
 
     if result.is_bound:
         raise InputError("--out: the direct path ignores obstacles and is never a mission; "
@@ -130,7 +131,8 @@ def check_options(city: maps.ObstacleMap, profile: energy.DroneProfile, model,
             raise InputError(f"--out: the map {args.map} has no 'origin' (lat_deg, lon_deg, "
                              "alt_amsl_m), so its plan cannot become a mission; add one.")
     if args.plot:
-        from ecoflight_companion.cli.plan_plot import check_plot_path
+        require_extra("plot", "matplotlib")
+        from ecoflight_companion.cli.plan_plot import check_plot_path  # matplotlib only when asked
 
         check_plot_path(args.plot)
 
@@ -238,7 +240,7 @@ def _main(argv: Sequence[str] | None) -> int:
     mission_path = (write_mission(city, args.map, model, results[0], args, wind, goal)
                     if args.out else None)
     if args.plot:
-        from ecoflight_companion.cli.plan_plot import plot_paths  # matplotlib only when asked
+        from ecoflight_companion.cli.plan_plot import plot_paths
 
         plot_paths(city, results, args.plot)
     guessed = [guessed_report(city, r) for r in results]

@@ -90,7 +90,7 @@ def _fit(args: argparse.Namespace) -> int:
         f"Drone profile {fit.profile.name!r}, fitted from a telemetry log:",
         f"  {command}",
         f"Base profile (mass, rotors, battery, limits, k): {args.like}.",
-        "The fit (ecoflight_companion/profile_fit.py, least squares on steady samples):",
+        "The fit (ecoflight_companion/energy/profile_fit.py, least squares on steady samples):",
         *text.splitlines(),
         "Air speed = ground speed (calm air assumed).", ""])
     try:

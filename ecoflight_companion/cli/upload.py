@@ -1,6 +1,6 @@
 """ecoflight-upload: from a map and a goal to a verified mission on the vehicle.
 
-The program only parses its options, runs `pipeline.upload` and reports:
+The program only parses its options, runs `upload_flow.upload` and reports:
 progress on stderr, the summary (or one JSON object) on stdout, errors as one
 sentence on stderr with the exit code below.
 """
@@ -13,17 +13,20 @@ from pathlib import Path
 
 from ecoflight_companion import maps
 
-from ecoflight_companion.service import pipeline
-from ecoflight_companion.cli.common import (
-    PROFILE_HELP,
+from ecoflight_companion.service import upload_flow
+from ecoflight_companion.service.upload_request import DEFAULT_OUT_DIR, Step, UploadRequest
+from ecoflight_companion.checks import (
     TIMEOUT_RANGE_S,
-    ArgumentParser,
-    add_keepout_options,
     check_keepout,
     check_reserve,
     check_timeout,
     check_url,
     check_wind,
+)
+from ecoflight_companion.cli.common import (
+    PROFILE_HELP,
+    ArgumentParser,
+    add_keepout_options,
     parse_floats,
     parse_speed,
     parse_triple,
@@ -33,7 +36,7 @@ from ecoflight_companion.energy import default_profile, energy_model, load_profi
 from ecoflight_companion.errors import MapError, MissionError, PlanInputError
 from ecoflight_companion.vehicle.link import DEFAULT_URL
 from ecoflight_companion.vehicle.mission import ENDINGS
-from ecoflight_companion.vehicle.mission_files import mission_file_names
+from ecoflight_companion.vehicle.mission_paths import mission_file_names
 from ecoflight_companion.planning import check_speed, make_problem
 
 #: The worst case of one run, in units of --timeout plus fixed seconds: the connection
@@ -43,7 +46,7 @@ from ecoflight_companion.planning import check_speed, make_problem
 #: a failed upload, putting the previous mission back (30 s of tries, then one last
 #: download, upload and read-back of at most 5 s each: 15 s).
 WORST_CASE_TIMEOUTS = 13
-WORST_CASE_EXTRA_S = 2.0 + 5.0 + pipeline.UploadRequest.restore_timeout_s + 15.0
+WORST_CASE_EXTRA_S = 2.0 + 5.0 + UploadRequest.restore_timeout_s + 15.0
 #: With --start-mission, the flight is followed for at most this (link.follow_mission).
 FLIGHT_HELP = "--timeout + 3 x the mission's planned duration + 120 s"
 
@@ -100,7 +103,7 @@ def build_parser() -> ArgumentParser:
         help="battery reserve in %% of capacity, 0 to below 100 (default 20)")
     add("--force", action="store_true",
         help="upload even if the battery check fails (files: see --overwrite)")
-    add("--out", default=str(pipeline.DEFAULT_OUT_DIR), metavar="PATH",
+    add("--out", default=str(DEFAULT_OUT_DIR), metavar="PATH",
         help="directory for the mission files, each run under a fresh name from map, goal "
         "and time (default missions/), or NAME.plan: NAME.plan, NAME.waypoints and "
         "NAME.backup.plan, refused if one exists unless --overwrite")
@@ -116,15 +119,15 @@ def build_parser() -> ArgumentParser:
     return parser
 
 
-def request_from_args(args) -> pipeline.UploadRequest:
-    """The pipeline request for parsed options (InputError on a malformed value).
+def request_from_args(args) -> UploadRequest:
+    """The upload request for parsed options (InputError on a malformed value).
 
     Only the options themselves are checked here; `check_request` checks
     them against the map and the profile.
     """
     check_timeout(args.timeout)
     check_reserve(args.reserve)
-    return pipeline.UploadRequest(
+    return UploadRequest(
         map_path=args.map,
         goal_m=parse_triple(args.goal, "--goal"),
         url=check_url(args.connect),
@@ -144,7 +147,7 @@ def request_from_args(args) -> pipeline.UploadRequest:
     )
 
 
-def check_request(request: pipeline.UploadRequest, *, overwrite: bool = False) -> None:
+def check_request(request: UploadRequest, *, overwrite: bool = False) -> None:
     """Every check that needs no vehicle, so a bad input never costs a connection.
 
     Loads the map (with an origin) and the profile, holds the speed to the
@@ -226,7 +229,7 @@ class _ProgressLines:
     def __init__(self) -> None:
         self._last_quarter = -1
 
-    def __call__(self, step: pipeline.Step) -> None:
+    def __call__(self, step: Step) -> None:
         if step.name == "upload" and step.fraction is not None:
             quarter = int(step.fraction * 4)
             if quarter == self._last_quarter:
@@ -282,7 +285,7 @@ def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
     request = request_from_args(args)
     check_request(request, overwrite=args.overwrite)  # before any connection
-    result = pipeline.run(request, _ProgressLines())
+    result = upload_flow.run(request, _ProgressLines())
     summary = result.summary()
     print(json.dumps(summary) if args.json else format_summary(summary))
     return 0

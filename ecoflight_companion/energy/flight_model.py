@@ -244,17 +244,14 @@ def mission_flight(
     radius = limits.acceptance_radius_m or DEFAULT_ACCEPTANCE_M
     cruise = min(cruise_speed_mps, limits.max_speed_mps)
     points = np.asarray(waypoints_m, dtype=np.float64).reshape(-1, 3)
-    phases: list[Phase] = []
+    # (name, duration s, ground velocity or None on the ground, z m) of each phase; their
+    # powers are found together at the end, in one vectorised call of the model.
+    timeline: list[tuple[str, float, np.ndarray | None, float]] = []
 
     def add(name: str, duration_s: float, ground_velocity: np.ndarray | None, z_m: float) -> None:
         """A phase in the air at `ground_velocity`, or (None) on the ground, rotors idle."""
-        if duration_s <= 0.0:
-            return
-        power = 0.0
-        if ground_velocity is not None:
-            air = ground_velocity[:2] - wind.at(np.array([z_m]))[0]
-            power = model.power_w(float(np.hypot(*air)), float(ground_velocity[2]))
-        phases.append(Phase(name, float(duration_s), float(power * duration_s)))
+        if duration_s > 0.0:
+            timeline.append((name, float(duration_s), ground_velocity, z_m))
 
     def vertical(name: str, height_m: float, speed: float, z_mid: float,
                  speed_up_mps2: float = accel) -> None:
@@ -279,33 +276,42 @@ def mission_flight(
     keep = np.linalg.norm(deltas, axis=1) > 1e-9
     deltas = deltas[keep]
     starts = points[:-1][keep]
-    lengths = np.linalg.norm(deltas, axis=1)
+    norm_m = np.linalg.norm(deltas, axis=1)
+    directions = deltas / norm_m[:, None]
+    mid_z = (starts[:, 2] + 0.5 * deltas[:, 2]).tolist()
+    # Python floats from here on: the loops below do scalar arithmetic, much of it in _leg.
+    lengths = norm_m.tolist()
+    horizontals = np.hypot(deltas[:, 0], deltas[:, 1]).tolist()
     # The fastest speed along each leg that keeps the horizontal and vertical limits.
     v_max = []
-    for delta, length in zip(deltas, lengths):
-        horizontal = math.hypot(delta[0], delta[1])
+    for (_, _, rise), length, horizontal in zip(deltas.tolist(), lengths, horizontals,
+                                                strict=True):
         caps = [cruise * length / horizontal if horizontal > 1e-9 else math.inf]
-        if delta[2] > 0:
-            caps.append(limits.max_climb_mps * length / delta[2])
-        elif delta[2] < 0:
-            caps.append(limits.max_descent_mps * length / -delta[2])
+        if rise > 0:
+            caps.append(limits.max_climb_mps * length / rise)
+        elif rise < 0:
+            caps.append(limits.max_descent_mps * length / -rise)
         v_max.append(min(caps))
     corner_accel = accel * (limits.corner_accel_scale or 1.0)
+    # The angle between each two legs (PX4: between their horizontal parts), from the
+    # product of their lengths and their dot product; all corners at once.
+    legs = deltas * (1.0, 1.0, 0.0) if px4 else deltas
+    leg_norms = np.linalg.norm(legs, axis=1)
+    norms = (leg_norms[:-1] * leg_norms[1:]).tolist()
+    dots = np.sum(legs[:-1] * legs[1:], axis=1).tolist()
     # Corner speeds between legs; at rest before the first and after the last.
     corners = [0.0]
-    for k, (a, b, va, vb) in enumerate(zip(deltas[:-1], deltas[1:], v_max[:-1], v_max[1:])):
-        if px4:  # the angle between the legs' horizontal parts; overlapping points stop it
-            a, b = np.array([a[0], a[1], 0.0]), np.array([b[0], b[1], 0.0])
-        norms = float(np.linalg.norm(a) * np.linalg.norm(b))
-        if norms < 1e-12:  # a vertical leg: PX4 stops at its ends, ArduPilot nearly so
-            corners.append(0.0)
+    for k, (norm, dot) in enumerate(zip(norms, dots, strict=True)):
+        va, vb = v_max[k], v_max[k + 1]
+        if norm < 1e-12:  # a vertical leg (PX4: or overlapping points): it stops there,
+            corners.append(0.0)  # ArduPilot nearly so
             continue
-        turn = math.acos(min(max(float(np.dot(a, b)) / norms, -1.0), 1.0))
+        turn = math.acos(min(max(dot / norm, -1.0), 1.0))
         speed = min(va, vb, corner_speed_mps(turn, corner_accel, radius))
         if px4:
             # PX4 passes the corner no faster than it could stop at the next point, and
             # switches legs on entering the acceptance radius, still on its braking curve.
-            if math.hypot(*deltas[k + 1][:2]) < radius:
+            if horizontals[k + 1] < radius:
                 speed = 0.0
             speed = min(speed, px4_braking_speed_mps(lengths[k + 1], 0.0, accel, jerk))
             speed = min(va, vb, px4_braking_speed_mps(radius, speed, accel, jerk))
@@ -324,11 +330,10 @@ def mission_flight(
             t, d = _px4_slow_down(v0, at_radius, a, j)
             return t + 2.0 * radius / at_radius, d + radius
 
-    for i, (delta, length, start) in enumerate(zip(deltas, lengths, starts)):
-        direction = delta / length
+    for i, (direction, length) in enumerate(zip(directions, lengths, strict=True)):
         for duration, mean in _leg(length, corners[i], v_max[i], corners[i + 1], accel, jerk,
                                    slow_down):
-            add("leg", duration, direction * mean, start[2] + 0.5 * delta[2])
+            add("leg", duration, direction * mean, mid_z[i])
 
     if land_to_z_m is not None and points[-1, 2] > land_to_z_m:
         height = points[-1, 2] - land_to_z_m
@@ -346,8 +351,23 @@ def mission_flight(
         add("landing", low / slow, np.array([0.0, 0.0, -slow]), land_to_z_m + 0.5 * low)
         add("touchdown", limits.touchdown_s or TOUCHDOWN_S, None, land_to_z_m)
 
+    phases = _priced(timeline, model, wind)
     return FlightEstimate(duration_s=float(sum(p.duration_s for p in phases)),
-                          energy_j=float(sum(p.energy_j for p in phases)), phases=tuple(phases))
+                          energy_j=float(sum(p.energy_j for p in phases)), phases=phases)
+
+
+def _priced(timeline: list[tuple[str, float, np.ndarray | None, float]],
+            model: RotorcraftModel, wind: Wind) -> tuple[Phase, ...]:
+    """The phases of `mission_flight`'s timeline with their energies: the model's power
+    at each airborne phase's air speed and climb rate, times its duration."""
+    airborne = [k for k, (_, _, velocity, _) in enumerate(timeline) if velocity is not None]
+    power_w = np.zeros(len(timeline))
+    if airborne:
+        velocity = np.array([timeline[k][2] for k in airborne])
+        air = velocity[:, :2] - wind.at(np.array([timeline[k][3] for k in airborne]))
+        power_w[airborne] = model.power_w(np.hypot(air[:, 0], air[:, 1]), velocity[:, 2])
+    return tuple(Phase(name, duration, float(power * duration))
+                 for (name, duration, _, _), power in zip(timeline, power_w.tolist(), strict=True))
 
 
 __all__ = ["mission_flight", "corner_speed_mps", "FlightEstimate", "Phase",

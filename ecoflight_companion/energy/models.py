@@ -1,27 +1,10 @@
 """The two energy models behind one interface: segment and path energy, power.
 
-Two models share one interface (`EnergyModel`):
-
-``paper``
-    The seed paper's equations as written (hover term, drag, acceleration,
-    climb work), used to reproduce the paper. See `PaperModel`.
-``rotorcraft`` (the default)
-    A physically consistent multirotor power model in watts (Zeng, Xu and
-    Zhang 2019, plus climb power, partial recovery in descent, rate limits and
-    an electrical efficiency). See `RotorcraftModel`.
-
-Conventions shared by both:
-
-- Frames: local ENU metres (x east, y north, z up). Wind is the (east, north)
-  velocity of the air in m/s, the way the air moves (not the meteorological
-  "from" direction).
-- The drone holds its commanded speed over the ground along the path (that is
-  what PX4 and ArduPilot missions do); the air velocity the airframe sees is
-  ground velocity minus wind.
-- Wind for a segment is taken at the height of the segment's midpoint.
-- A segment is flown at constant speed; `segment_energy_j` has no speed
-  change at its ends. `path_energy_j` adds the speed changes of a flown
-  mission: accelerate from rest, change at corners, stop at the end.
+`EnergyModel` is the interface and the logic the models share; `PaperModel`
+(``paper``) is the seed paper's equations as written, `RotorcraftModel`
+(``rotorcraft``, the default) a multirotor power model in watts. The conventions
+both keep (frames, wind, ground speed held along the path, speed changes at the
+vertices) are the package's: see `ecoflight_companion.energy`.
 """
 
 from __future__ import annotations
@@ -296,11 +279,14 @@ class PaperModel(EnergyModel):
         return 0.5 * self.profile.mass_kg * np.maximum(gain, 0.0)
 
 
-#: Leishman (2006) ch. 2, the empirical curve through measured axial inflow in the
-#: vortex-ring and turbulent-wake states: v_i / v0 as a polynomial in x = v_z / v0 for -2 <= x <= 0 (coefficients kappa, k1 .. k4).
-_VORTEX_RING_FIT = np.array([1.15, -1.125, -1.372, -1.718, -0.655])
-#: Newton steps for the inflow: from its start it converges quadratically within 6-8.
+#: Leishman (2006) ch. 2, the empirical curve through measured axial inflow in the vortex-ring
+#: and turbulent-wake states: v_i / v0 as a polynomial in x = v_z / v0 for -2 <= x <= 0
+#: (coefficients kappa, k1 .. k4).
+_VORTEX_RING_FIT = (1.15, -1.125, -1.372, -1.718, -0.655)
+#: Newton steps for the inflow at most; it stops after a step below _INFLOW_TOLERANCE of the
+#: inflow (from its start that takes at most 5 within the shipped profiles' climb limits).
 _INFLOW_ITERATIONS = 12
+_INFLOW_TOLERANCE = 1e-9
 
 
 class RotorcraftModel(EnergyModel):
@@ -387,29 +373,46 @@ class RotorcraftModel(EnergyModel):
         """Shaft power (W) at horizontal air speed and vertical speed (up > 0)."""
         v = np.asarray(airspeed_mps, dtype=np.float64)
         vz = np.asarray(climb_mps, dtype=np.float64)
-        v0 = self.hover_induced_velocity_mps
         blade = self.blade_power_w * (1 + 3 * v**2 / self.tip_speed_mps**2)
-        ratio = v**2 / (2 * v0**2)
-        induced = self.induced_power_w * np.sqrt(np.sqrt(1 + ratio**2) - ratio)
+        induced = self.induced_power_w * self._level_inflow_mps(v) / self.hover_induced_velocity_mps
         level = blade + induced + self._parasite * v**3
         return np.maximum(level + self.vertical_power_w(v, vz), blade)
+
+    def _level_inflow_mps(self, airspeed_mps: np.ndarray) -> np.ndarray:
+        """Glauert's inflow at v_z = 0: v0 sqrt(sqrt(1 + r^2) - r), r = V^2 / (2 v0^2)."""
+        v0 = self.hover_induced_velocity_mps
+        ratio = airspeed_mps**2 / (2 * v0**2)
+        return v0 / np.sqrt(np.sqrt(1 + ratio**2) + ratio)  # the same, without cancellation
 
     def induced_velocity_mps(self, airspeed_mps: np.ndarray, climb_mps: np.ndarray) -> np.ndarray:
         """The momentum-theory inflow v_i (m/s): the root of Glauert's relation (class doc).
 
-        The largest root, the rotor's normal working state: Newton from
-        v0 + max(-v_z, 0), where v_i^2 (V^2 + (v_z + v_i)^2) - v0^4 >= 0 and
-        the function is convex and rising, so the iteration falls monotonically
-        onto the root.
+        The largest root, the rotor's normal working state, by Newton's method on
+        f = v_i^2 (V^2 + (v_z + v_i)^2) - v0^4 until a step is below 1e-9 of v_i.
+        For |v_z| <= v0 it starts on the tangent of v_i(v_z) at level flight (the
+        closed form v_L, slope -v_L^2 / (V^2 + 2 v_L^2)): within a few steps of
+        the root. Faster it starts above the root, where f >= 0 and the
+        iteration falls monotonically onto the root: climbing, at the lower of
+        v_L and the axial inflow -v_z / 2 + sqrt(v_z^2 / 4 + v0^2) (the root at
+        V = 0); descending, at v0 - v_z.
         """
         v0 = self.hover_induced_velocity_mps
         v, vz = np.broadcast_arrays(np.asarray(airspeed_mps, float), np.asarray(climb_mps, float))
-        lam = v0 + np.maximum(-vz, 0.0)
+        level = self._level_inflow_mps(v)
+        v_squared, v0_fourth = v * v, v0**4
+        tangent = level - vz * level**2 / (v_squared + 2 * level**2)
+        axial = np.sqrt(0.25 * vz**2 + v0**2) - 0.5 * vz
+        lam = np.where(abs(vz) <= v0, tangent,
+                       np.where(vz > 0, np.minimum(axial, level), v0 - vz))
         for _ in range(_INFLOW_ITERATIONS):
             through = vz + lam
-            g = lam**2 * (v**2 + through**2) - v0**4
-            slope = 2 * lam * (v**2 + through**2) + 2 * lam**2 * through
-            lam = lam - g / np.maximum(slope, 1e-12)
+            speed2 = v_squared + through * through
+            step = (lam * lam * speed2 - v0_fourth) / np.maximum(
+                2 * lam * (speed2 + lam * through), 1e-12)
+            lam = lam - step
+            # Quadratic convergence: after a step of 1e-9 the error is ~1e-18 of v_i.
+            if (abs(step) <= _INFLOW_TOLERANCE * lam).all():
+                break
         return lam
 
     def vertical_power_w(self, airspeed_mps: np.ndarray, climb_mps: np.ndarray) -> np.ndarray:
@@ -418,21 +421,29 @@ class RotorcraftModel(EnergyModel):
         Zero at v_z = 0; momentum theory in climb, the empirical vortex-ring
         fit in slow descent (class docstring), scaled by climb_power_factor.
         """
-        v = np.asarray(airspeed_mps, dtype=np.float64)
-        vz = np.asarray(climb_mps, dtype=np.float64)
+        v, vz = np.broadcast_arrays(np.asarray(airspeed_mps, float), np.asarray(climb_mps, float))
+        power = np.zeros(v.shape)
+        moving = vz != 0.0
+        if not moving.any():  # level flight, most of a planned path: nothing to solve
+            return power
+        v, vz = v[moving], vz[moving]
         weight, v0 = self.profile.weight_n, self.hover_induced_velocity_mps
         induced_gain = 1 + self.profile.induced_power_factor
-        level_inflow = self.induced_velocity_mps(v, np.zeros_like(vz))
-        glauert = weight * vz + induced_gain * weight * (self.induced_velocity_mps(v, vz)
-                                                          - level_inflow)
-        x = np.minimum(vz, 0.0) / v0
-        ring = np.polyval(_VORTEX_RING_FIT[::-1], x) / _VORTEX_RING_FIT[0]
-        windmill = -0.5 * x - np.sqrt(np.maximum(0.25 * x**2 - 1.0, 0.0))
-        axial_inflow = v0 * np.where(x >= -2.0, ring, windmill)
-        # the measured curve is a real rotor's already: no (1 + k) on it
-        empirical = weight * (vz + axial_inflow - v0)
-        blend = np.where(vz < 0, np.clip(1.0 - v / v0, 0.0, 1.0), 0.0)
-        return self.profile.climb_power_factor * (blend * empirical + (1 - blend) * glauert)
+        extra = weight * vz + induced_gain * weight * (self.induced_velocity_mps(v, vz)
+                                                        - self._level_inflow_mps(v))
+        if (vz < 0).any():  # blend in the vortex-ring fit, fading with forward speed
+            x = np.minimum(vz, 0.0) / v0
+            ring = 0.0
+            for coefficient in _VORTEX_RING_FIT[::-1]:  # Horner, highest power first
+                ring = ring * x + coefficient
+            windmill = -0.5 * x - np.sqrt(np.maximum(0.25 * x**2 - 1.0, 0.0))
+            axial_inflow = v0 * np.where(x >= -2.0, ring / _VORTEX_RING_FIT[0], windmill)
+            # the measured curve is a real rotor's already: no (1 + k) on it
+            empirical = weight * (vz + axial_inflow - v0)
+            blend = np.where(vz < 0, np.minimum(np.maximum(1.0 - v / v0, 0.0), 1.0), 0.0)
+            extra = blend * empirical + (1 - blend) * extra
+        power[moving] = self.profile.climb_power_factor * extra
+        return power
 
     def power_w(
         self, airspeed_mps: float | np.ndarray, climb_mps: float | np.ndarray = 0.0
@@ -445,7 +456,8 @@ class RotorcraftModel(EnergyModel):
         >>> 130 < model.power_w(0.0, 0.0) < 220
         True
         """
-        power = self.mechanical_power_w(airspeed_mps, climb_mps) / self.profile.electrical_efficiency
+        power = (self.mechanical_power_w(airspeed_mps, climb_mps)
+                 / self.profile.electrical_efficiency)
         return float(power) if power.ndim == 0 else power
 
     def hover_power_w(self) -> float:
@@ -470,12 +482,10 @@ class RotorcraftModel(EnergyModel):
         return np.where(moving, power * duration, 0.0), duration, velocity
 
     def _speed_change_energy_j(self, v_in_mps, v_out_mps):
-        speed_out = np.linalg.norm(v_out_mps, axis=1)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            along = np.where(
-                speed_out > 0, np.sum(v_in_mps * v_out_mps, axis=1) / speed_out, 0.0
-            )
-        kept = np.clip(along, 0.0, speed_out)
+        speed_out = np.sqrt(np.sum(v_out_mps * v_out_mps, axis=1))
+        # the projection of v_in on v_out; nothing kept where v_out is zero (no division)
+        along = np.sum(v_in_mps * v_out_mps, axis=1) / np.where(speed_out > 0, speed_out, np.inf)
+        kept = np.minimum(np.maximum(along, 0.0), speed_out)
         return 0.5 * self.profile.mass_kg * (speed_out**2 - kept**2) / (
             self.profile.electrical_efficiency
         )

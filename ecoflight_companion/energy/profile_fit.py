@@ -239,7 +239,7 @@ def fit_profile(telemetry: Telemetry, base: DroneProfile, *,
         weights[regimes == regime] = 1.0 / math.sqrt(np.count_nonzero(regimes == regime))
 
     def profile_of(x: np.ndarray) -> DroneProfile:
-        return dataclasses.replace(base, **dict(zip(FITTED, map(float, x))))
+        return dataclasses.replace(base, **dict(zip(FITTED, map(float, x), strict=True)))
 
     def residuals(x: np.ndarray) -> np.ndarray:
         return weights * (RotorcraftModel(profile_of(x)).power_w(speed, climb) - power)

@@ -51,6 +51,7 @@ def best_cruise_speed_mps(
 
     Example
     -------
+    >>> from ecoflight_companion.energy import energy_model
     >>> model = energy_model("rotorcraft")
     >>> calm = best_cruise_speed_mps(model)
     >>> head = best_cruise_speed_mps(model, (0.0, -5.0))  # flying north, air moving south

@@ -31,7 +31,7 @@ from ecoflight_companion.planning.ecoflight import plan_ecoflight
 from ecoflight_companion.planning.problem import Problem, make_problem
 from ecoflight_companion.planning.replan import keep_searches, kept_searches
 from ecoflight_companion.planning.result import PlanResult
-from ecoflight_companion.planning.waypoints import ACCEPTANCE_RADIUS_M
+from ecoflight_companion.planning.corners import ACCEPTANCE_RADIUS_M
 
 _PLANNERS = {
     "ecoflight": plan_ecoflight,
@@ -86,7 +86,7 @@ def plan(
     speed : "auto" (chosen with the path) or a cruise ground speed in m/s
     clearance_m, margin_m : vertical clearance and horizontal margin around obstacles, m.
         The lattice keeps them at voxel centres; every flown segment and corner cut keeps
-        them by distance to the buildings' columns (`waypoints.Keepout`).
+        them by distance to the buildings' columns (`clearance.Keepout`).
     wind : energy.Wind or (east, north) m/s
     acceptance_radius_m : the autopilot's waypoint acceptance radius, m (>= 0): corners are
         placed so that a cut this deep keeps the margin, and no two waypoints are closer.

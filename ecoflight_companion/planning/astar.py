@@ -1,16 +1,20 @@
 """The compiled A* core: least-cost paths on the 26-connected voxel lattice.
 
+(One idea over 500 lines: the search, its voxel storage order and its heap are one
+compiled kernel, tuned together and inlined into each other; apart they would be
+three modules that only this one uses.)
+
 Everything here works on flat arrays: the column occupancy (int32
 ``min_free_iz``/``max_free_iz`` per column, the voxel rule of `maps.occupancy`),
 a float64 cost table per move (``[1, 26]`` or ``[nz, 26]`` in `lattice.MOVES`
 order, turned into exact integers for the search) and a heuristic given as the
-vertices of a polytope (see `heuristic_vertices`) with integer corrections. The
+vertices of a polytope with integer corrections (`heuristic`: the LP bound). The
 search keeps one uint8 state and one int64 g-score and one int32 heap position
 per voxel of the search box (fresh pages, so only
 the voxels a search touches take memory), and an array 4-ary heap with
 decrease-key: no Python object per node, no dictionary of visited nodes.
 
-Move legality (the one rule, shared with `waypoints.segment_is_clear`): a move
+Move legality (the one rule, shared with `clearance.segment_is_clear`): a move
 from voxel (ix, iy, iz) by (dx, dy, dz) is legal iff every voxel of the box it
 spans, {ix, ix+dx} x {iy, iy+dy} x {iz, iz+dz}, is free. The straight segment
 between the two voxel centres touches exactly those voxels (the others only at
@@ -27,11 +31,10 @@ Exact, deterministic order (issue 16). The search runs on integer costs: the
 table is quantised to fixed point once per search (`integer_costs`: the
 largest entry becomes 12 * 2**COST_BITS, every entry a multiple of 12), and
 the heuristic is the same LP bound computed exactly in integers from those
-costs (`integer_octant_vertices`: a dual vertex y = A^-1 c of a 3 x 3 move
-matrix A has denominators dividing det A, which divides 12, so with costs
-that are multiples of 12 every vertex is an integer vector), raised where the
-LP is fractional by Gomory's group relaxation (`group_corrections`: a parity
-term per vertex, looked up by d mod q). g, h and f = g + h are then exact
+costs, raised where the LP is fractional by Gomory's group relaxation
+(`heuristic.integer_octant_vertices`, `heuristic.group_corrections`: with
+costs that are multiples of 12 every dual vertex is an integer vector). g, h
+and f = g + h are then exact
 int64 sums: no rounding, no fastmath, no slack, and h is admissible and
 consistent exactly. The heap orders by (f, h, node index): least f, compared
 exactly; among equal f the smallest h, i.e. the largest g (the node deepest
@@ -56,28 +59,25 @@ precision that cannot.
 
 from __future__ import annotations
 
-import functools
 import mmap
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
+from ecoflight_companion.planning.heuristic import (
+    DUAL_DENOMINATOR,
+    heuristic_at,
+    heuristic_tables,
+)
 from ecoflight_companion.planning.lattice import MOVES
 
 _CLOSED = np.uint8(0x80)
 _PARENT = np.uint8(0x1F)  # low bits: 0 unseen, k+1 reached by move k, _START
 _START = np.uint8(31)
 
-#: Relative slack that makes the float heuristic (`heuristic_vertices`) strictly below the
-#: bound it proves (so floating-point rounding in h can never break admissibility).
-HEURISTIC_SLACK = 1e-9
-
 #: Fixed-point precision of the search: the largest edge cost becomes 12 * 2**COST_BITS.
 COST_BITS = 40
-#: Every vertex of the dual polytope times this is an integer vector (|det| of a 3 x 3
-#: matrix of moves is 1, 2, 3 or 4).
-_DUAL_DENOMINATOR = 12
 #: A g-score above this makes the search stop (code -3) and rerun at a precision at which
 #: g <= 2**62 is certain, so g + h never overflows int64.
 _G_LIMIT = 1 << 62
@@ -121,125 +121,6 @@ _NEEDS = _legality_masks()
 _MOVES64 = MOVES.astype(np.int64)
 
 
-def heuristic_vertices(cost_table: np.ndarray) -> np.ndarray:
-    """Vertices of the dual polytope that define the A* heuristic.
-
-    Let c_k be the cost of move m_k (the minimum over layers when the table
-    varies with height). For a displacement d (cells, node to goal) let
-
-        LB(d) = min { sum_k c_k n_k : sum_k n_k m_k = d, n_k >= 0 }
-
-    be the linear-programming relaxation of "which moves, how many times".
-    By LP duality LB(d) = max { d . y : m_k . y <= c_k for all k }, and the
-    maximum is attained at a vertex of the polytope P = {y : m_k . y <= c_k}
-    (bounded because the 26 moves positively span R^3 and all c_k > 0). So
-    h(d) = max_v d . y_v over the vertices y_v of P, which this function
-    returns, shrunk by the factor (1 - HEURISTIC_SLACK).
-
-    Parameters
-    ----------
-    cost_table : float64 [26] or [nz, 26]
-        Edge cost per move, `lattice.MOVES` order; all entries must be > 0.
-
-    Returns
-    -------
-    vertices : float64 [V, 3]
-        h(d) = max over rows y of d . y.
-
-    Raises
-    ------
-    ValueError
-        If a cost is not positive and finite.
-
-    Notes
-    -----
-    *Admissible.* Any lattice path from a node to the goal uses move k some
-    n_k >= 0 times with sum_k n_k m_k = d, and costs at least sum_k n_k c_k
-    (each edge's cost, at whatever layer, is >= c_k). That combination is
-    feasible for the LP, so the path costs >= LB(d) >= h(d). Nothing assumes
-    symmetric costs, so this holds for wind (asymmetric tables) and for
-    height-varying wind (through the layer minimum).
-
-    *Consistent.* For an edge n -> n' by move k, d(n) = d(n') + m_k, and for
-    every vertex y (a feasible dual point, strictly inside after shrinking)
-    d(n) . y = d(n') . y + m_k . y <= h(n') + c_k, hence h(n) <= c_k + h(n')
-    <= cost(n, n') + h(n'); and h(goal) = 0. The shrink leaves a margin of
-    HEURISTIC_SLACK * c_k per edge, far above the rounding of the dot products.
-
-    Example
-    -------
-    >>> import numpy as np
-    >>> from ecoflight_companion.planning.lattice import MOVES
-    >>> costs = np.linalg.norm(MOVES.astype(float), axis=1)   # Euclidean metres
-    >>> y = heuristic_vertices(costs)
-    >>> round(float((y @ [3.0, 1.0, 0.0]).max()), 6)  # octile: 1 diagonal + 2 straight
-    3.414214
-    """
-    return _dual_vertices(cost_table)[0] * (1.0 - HEURISTIC_SLACK)
-
-
-def _dual_vertices(cost_table: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices of P (unshrunk) and which moves are tight at each (bool [V, 26])."""
-    table = np.asarray(cost_table, dtype=np.float64)
-    costs = table.reshape(-1, 26).min(axis=0)
-    if not np.all(np.isfinite(table)) or costs.min() <= 0.0:
-        raise ValueError("every edge cost must be positive and finite")
-    moves = MOVES.astype(np.float64)
-    a = moves[_TRIPLES]  # [T, 3, 3]
-    b = costs[_TRIPLES]  # [T, 3]
-    regular = np.abs(np.linalg.det(a)) > 0.5  # integer matrices: det is 0 or >= 1
-    y = np.linalg.solve(a[regular], b[regular][..., None])[..., 0]
-    feasible = np.all(y @ moves.T <= costs * (1 + 1e-12) + 1e-12 * costs.max(), axis=1)
-    vertices = np.unique(np.round(y[feasible], 12), axis=0)
-    tight = vertices @ moves.T >= costs * (1 - 1e-9)
-    return vertices, tight
-
-
-_TRIPLES = np.array(
-    [(i, j, k) for i in range(26) for j in range(i + 1, 26) for k in range(j + 1, 26)]
-)
-_ROWS = MOVES.astype(np.int64)[_TRIPLES]  # [T, 3, 3]: the three moves of each triple
-#: Columns of adj(A) for each triple's matrix A (rows = moves): cross products of its rows.
-_COFACTORS = (np.cross(_ROWS[:, 1], _ROWS[:, 2]), np.cross(_ROWS[:, 2], _ROWS[:, 0]),
-              np.cross(_ROWS[:, 0], _ROWS[:, 1]))
-_DETS = np.einsum("ti,ti->t", _ROWS[:, 0], _COFACTORS[0])  # exact integer determinants
-if np.any(_DUAL_DENOMINATOR % np.abs(_DETS[_DETS != 0])):
-    raise AssertionError("a move determinant does not divide 12")
-
-
-def _octant_rows(vertices: np.ndarray, tight: np.ndarray) -> np.ndarray:
-    """[8, Vmax, 3] of `vertices`' dtype: per octant the vertices that can be the
-    maximum there (see `octant_vertices`), zero-padded."""
-    moves = MOVES.astype(np.int64)
-    rows = []
-    for o in range(8):
-        signs = np.array([-1 if o & 4 else 1, -1 if o & 2 else 1, -1 if o & 1 else 1])
-        against = (moves * signs) < 0  # [26, 3]
-        dropped = np.array([
-            t.any() and bool(np.any(np.all(against[t], axis=0))) for t in tight
-        ])
-        rows.append(vertices[~dropped])
-    out = np.zeros((8, max(len(r) for r in rows), 3), dtype=vertices.dtype)
-    for o, r in enumerate(rows):
-        out[o, :len(r)] = r
-    return out
-
-
-def octant_vertices(cost_table: np.ndarray) -> np.ndarray:
-    """The heuristic's vertices split by the sign octant of d: float64 [8, Vmax, 3].
-
-    Octant o = 4*(dx < 0) + 2*(dy < 0) + (dz < 0); rows past an octant's own
-    vertices are zeros (harmless: h >= 0). A vertex y is the maximiser of
-    d . y only for d in its normal cone, the cone spanned by the moves tight
-    at y; an octant drops y only when, on some axis, every tight move points
-    strictly against the octant's sign, in which case no d of the closed
-    octant lies in that cone. So max over an octant's rows equals h(d) for
-    every d of the octant, at a third of the work.
-    """
-    vertices, tight = _dual_vertices(cost_table)
-    return _octant_rows(vertices * (1.0 - HEURISTIC_SLACK), tight)
-
-
 def integer_costs(cost_table: np.ndarray, bits: int = COST_BITS) -> np.ndarray:
     """The table in the search's fixed point: int64, same shape, every entry a multiple of 12.
 
@@ -252,105 +133,7 @@ def integer_costs(cost_table: np.ndarray, bits: int = COST_BITS) -> np.ndarray:
         raise ValueError("every edge cost must be positive and finite")
     scale = float(2**bits) / float(table.max())
     units = np.maximum(np.rint(table * scale), 1.0).astype(np.int64)
-    return units * _DUAL_DENOMINATOR
-
-
-def _integer_vertices(int_table: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(layer-minimum costs [26], vertices [V, 3], tight bool [V, 26]) of P, exactly."""
-    costs = np.asarray(int_table, dtype=np.int64).reshape(-1, 26).min(axis=0)
-    if costs.min() <= 0 or np.any(costs % _DUAL_DENOMINATOR):
-        raise ValueError("integer costs must be positive multiples of 12")
-    b = costs[_TRIPLES]  # [T, 3]
-    c0, c1, c2 = _COFACTORS
-    regular = _DETS != 0
-    num = c0 * b[:, 0:1] + c1 * b[:, 1:2] + c2 * b[:, 2:3]  # det * y (Cramer)
-    y = num[regular] // _DETS[regular, None]  # exact: det divides every cost
-    if np.any(y * _DETS[regular, None] != num[regular]):
-        raise AssertionError("a dual vertex is not integral")
-    moves = MOVES.astype(np.int64)
-    feasible = np.all(y @ moves.T <= costs, axis=1)
-    vertices = np.unique(y[feasible], axis=0)
-    return costs, vertices, vertices @ moves.T == costs
-
-
-def integer_octant_vertices(int_table: np.ndarray) -> np.ndarray:
-    """`octant_vertices` in exact integers, for costs from `integer_costs`: int64 [8, Vmax, 3].
-
-    For every triple of moves with det A != 0, y = adj(A) c / det(A) (Cramer, in
-    integers); det A divides 12 and every cost is a multiple of 12, so y is an
-    integer vector; y is a vertex iff m_k . y <= c_k for all k (exact). h(d) =
-    max(0, max over the octant's rows of d . y) is then the LP bound exactly:
-    admissible and consistent with no slack, and the same on every machine.
-    """
-    _, vertices, tight = _integer_vertices(int_table)
-    return _octant_rows(vertices, tight)
-
-
-def group_corrections(int_table: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
-    """The LP bound's integer corrections (Gomory's group relaxation): (q, W [n, 3], G [n, q**3]).
-
-    The LP bound d . y of a vertex y is exact only when d is an integer
-    combination of the moves tight at y. For any path from d's node to the goal,
-    using move k n_k times, cost = sum c_k n_k = d . y + sum r_k n_k with reduced
-    costs r_k = c_k - m_k . y >= 0, and sum n_k m_k = d, so in particular
-    sum n_k m_k = d (mod q) on every axis. Hence
-
-        cost >= d . y + G_y(d mod q),  G_y(e) = min { sum r_k n_k : n >= 0, sum n_k m_k = e mod q },
-
-    the shortest path from 0 to e in the torus (Z_q)^3 whose step m_k costs r_k.
-    For each vertex whose tight moves generate a proper sublattice of Z^3 (of
-    index D, which divides 12: a gcd of determinants), G_y is not zero; q is the
-    lcm of those D (then q Z^3 lies inside every such sublattice, so the torus
-    loses nothing). The heuristic is max(LP bound, max over W of d . y + G_y(d mod q)).
-
-    Admissible: each term is a lower bound on every path, as above. Consistent:
-    for a move k from d to d - m_k, G_y(e) <= G_y(e - m_k) + r_k (a shortest
-    path), so d . y + G_y(e) <= c_k + (d - m_k) . y + G_y(e - m_k); a max of
-    consistent functions is consistent; and every term is 0 at d = 0. All in
-    exact integers. In open space this closes the LP's parity gaps (the goal two
-    layers down and one row aside cannot be reached by "half" diagonal moves),
-    so A* walks a straight optimal run with one expansion per cell.
-
-    Returns q = 1 and empty arrays when no vertex needs a correction.
-    """
-    costs, vertices, tight = _integer_vertices(int_table)
-    index = np.array([np.gcd.reduce(np.abs(_DETS[t[_TRIPLES].all(axis=1)])) for t in tight])
-    needs = index > 1
-    if not needs.any():
-        return 1, np.zeros((0, 3), dtype=np.int64), np.zeros((0, 1), dtype=np.int64)
-    q = int(np.lcm.reduce(index[needs]))
-    w = vertices[needs]
-    reduced = costs[None, :] - w @ MOVES.astype(np.int64).T  # [n, 26], >= 0, 0 where tight
-    unreached = np.iinfo(np.int64).max // 4
-    g = np.full((len(w), q, q, q), unreached, dtype=np.int64)
-    g[:, 0, 0, 0] = 0
-    while True:  # Bellman-Ford on the torus: at most q**3 rounds, a handful in practice
-        before = g.copy()
-        for k, m in enumerate(MOVES.astype(np.int64)):
-            step = np.roll(g, shift=tuple(m), axis=(1, 2, 3)) + reduced[:, k, None, None, None]
-            np.minimum(g, step, out=g)
-        if np.array_equal(g, before):
-            break
-    if g.max() >= unreached:
-        raise AssertionError("the moves do not reach every residue")
-    return q, w, g.reshape(len(w), -1)
-
-
-@njit(cache=True, inline="always")
-def _heuristic(dx, dy, dz, vx, vy, vz, w, corr, q):
-    """max(0, LP bound over d's octant rows, corrected terms of `group_corrections`): int64."""
-    o = (4 if dx < 0 else 0) + (2 if dy < 0 else 0) + (1 if dz < 0 else 0)
-    best = 0
-    for i in range(vx.shape[1]):
-        best = max(best, dx * vx[o, i] + dy * vy[o, i] + dz * vz[o, i])
-    if w.shape[0] > 0:
-        if q & (q - 1) == 0:  # a power of two (2 or 4, the usual): masks, exact for negatives
-            e = ((dx & (q - 1)) * q + (dy & (q - 1))) * q + (dz & (q - 1))
-        else:
-            e = ((dx % q) * q + dy % q) * q + dz % q  # Python %: in [0, q)
-        for i in range(w.shape[0]):
-            best = max(best, dx * w[i, 0] + dy * w[i, 1] + dz * w[i, 2] + corr[i, e])
-    return best
+    return units * DUAL_DENOMINATOR
 
 
 # Voxel storage order: bricks of 8 x 8 x 8 voxels, bricks row by row, layer
@@ -472,7 +255,8 @@ def _search_box(min_free, max_free, box, cost, moves, needs, vx, vy, vz, w, corr
     """A* inside box = (x0, x1, y0, y1, z0, z1, sbx, sby); voxels outside are blocked.
 
     start/goal: global (ix, iy, iz); cost: int64 [layers, 26] from `integer_costs`;
-    vx/vy/vz: `integer_octant_vertices` by axis; w/corr/q: `group_corrections`.
+    vx, vy, vz, w, corr, q: `heuristic.heuristic_tables` (the octant vertices by axis, the
+    group corrections).
     state/g/where: zeroed uint8 / uninitialised int64 / uninitialised int32 arrays
     indexed by `_flat` (brick order); keys: the heap, (f, `_tie`) pairs, of which the
     first `size` are in use; bricks: zeroed uint8, one per brick (flat index >> 9).
@@ -504,7 +288,7 @@ def _search_box(min_free, max_free, box, cost, moves, needs, vx, vy, vz, w, corr
     t = _flat(goal[0] - x0, goal[1] - y0, goal[2] - z0, sbx, sby)
 
     capacity = keys.shape[0] // 2
-    h0 = _heuristic(goal[0] - start[0], goal[1] - start[1], goal[2] - start[2], vx, vy, vz,
+    h0 = heuristic_at(goal[0] - start[0], goal[1] - start[1], goal[2] - start[2], vx, vy, vz,
                     w, corr, q)
     shift = 0  # h >> shift < 2**30 at the start: the tie word keeps h to 2**-30 of h(start)
     while (h0 >> shift) >= (1 << 30):
@@ -524,7 +308,7 @@ def _search_box(min_free, max_free, box, cost, moves, needs, vx, vy, vz, w, corr
         for p in range(size):
             n = keys[2 * p + 1] & _NODE_MASK
             lx, ly, lz = _unflat(n, sbx, sby)
-            h = _heuristic(goal[0] - lx - x0, goal[1] - ly - y0, goal[2] - lz - z0, vx, vy, vz,
+            h = heuristic_at(goal[0] - lx - x0, goal[1] - ly - y0, goal[2] - lz - z0, vx, vy, vz,
                            w, corr, q)
             keys[2 * p] = g[n] + h
             keys[2 * p + 1] = _tie(h, shift, n)
@@ -602,7 +386,7 @@ def _search_box(min_free, max_free, box, cost, moves, needs, vx, vy, vz, w, corr
             if bricks[n >> 9] == 0:
                 bricks[n >> 9] = 1
                 touched += 1
-            h = _heuristic(gx - moves[k, 0], gy - moves[k, 1], gz - moves[k, 2], vx, vy, vz,
+            h = heuristic_at(gx - moves[k, 0], gy - moves[k, 1], gz - moves[k, 2], vx, vy, vz,
                            w, corr, q)
             if size == capacity:
                 capacity *= 2
@@ -663,28 +447,6 @@ def search_arrays(volume: int):
             np.zeros(max(1, volume >> 9), dtype=np.uint8))
 
 
-def _axes(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The octant vertices split by axis, as `_search_box` takes them."""
-    return tuple(np.ascontiguousarray(vertices[..., i]) for i in range(3))
-
-
-@functools.lru_cache(maxsize=64)
-def _tables_for(costs_bytes: bytes):
-    costs = np.frombuffer(costs_bytes, dtype=np.int64)
-    q, w, corr = group_corrections(costs)
-    return integer_octant_vertices(costs), np.int64(q), w, corr
-
-
-def _heuristic_tables(int_table: np.ndarray, heuristic: bool):
-    """(octant vertices, q, W, G) for `_search_box`; zeros for h = 0. Cached by layer-min costs
-    (the detours of the baselines and the speed rounds repeat tables)."""
-    if not heuristic:
-        return (np.zeros((8, 1, 3), dtype=np.int64), np.int64(1),
-                np.zeros((0, 3), dtype=np.int64), np.zeros((0, 1), dtype=np.int64))
-    costs = np.ascontiguousarray(int_table.reshape(-1, 26).min(axis=0), dtype=np.int64)
-    return _tables_for(costs.tobytes())
-
-
 def full_box(occ) -> tuple[int, int, int, int, int, int]:
     """The search box covering the whole occupancy grid."""
     return (0, occ.nx, 0, occ.ny, 0, occ.nz)
@@ -736,7 +498,7 @@ def lattice_search(
     cost_table : float64 [26] or [nz, 26]
         Edge cost per move in `lattice.MOVES` order (per layer of the voxel left).
     heuristic : bool, optional
-        The LP bound (default; exact on the quantised costs, `integer_octant_vertices`),
+        The LP bound (default; exact on the quantised costs, `heuristic.heuristic_tables`),
         or h = 0 (Dijkstra).
     box : (x0, x1, y0, y1, z0, z1), optional
         Restrict the search to this half-open box (default: the whole grid).
@@ -774,12 +536,11 @@ def lattice_search(
     goal = np.asarray(goal_cell, dtype=np.int64)
     for bits, g_limit in precisions(box_arr, volume):
         int_table = integer_costs(table, bits)
-        vertices, q, w, corr = _heuristic_tables(int_table, heuristic)
         state, g, where, keys, bricks = search_arrays(volume)
         t, expansions, _, _, _ = _search_box(
             occ.min_free_iz, occ.max_free_iz, box_arr, int_table, _MOVES64, _NEEDS,
-            *_axes(vertices), w, corr, q, start, goal, state, g, where, keys, 0, bricks, False,
-            int(max_expansions), int(g_limit),
+            *heuristic_tables(int_table, heuristic), start, goal, state, g, where, keys, 0,
+            bricks, False, int(max_expansions), int(g_limit),
         )
         if t != -3:
             break

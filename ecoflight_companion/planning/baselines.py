@@ -24,11 +24,11 @@ How each is read here:
   length at CLIMB_WEIGHT, so going over is preferred to going around.
 - `shortest`: shortest-distance A* over the whole grid.
 
-The obstacle-aware ones are then flown like EcoFlight (`result.fly`): the
+The obstacle-aware ones are then flown like EcoFlight (`result.flight_from_cells`): the
 same line-of-sight simplification, which never raises their energy; the top
 of Rise and Traverse's climb stays a waypoint so the climb stays vertical.
 With speed "auto" each path is flown at the speed best for it
-(`result.fly_best_speed`), the fairest comparison with EcoFlight.
+(`result.flight_at_best_speed`), the fairest comparison with EcoFlight.
 """
 
 from __future__ import annotations
@@ -46,11 +46,11 @@ from ecoflight_companion.planning.result import (
     PlanResult,
     best_flown_speed,
     flown_energy_j,
-    fly,
-    fly_best_speed,
+    flight_at_best_speed,
+    flight_from_cells,
     make_result,
 )
-from ecoflight_companion.planning.waypoints import segment_is_clear
+from ecoflight_companion.planning.clearance import segment_is_clear
 
 #: Rise and Traverse's detours count the length of rising moves at this weight.
 CLIMB_WEIGHT = 0.5
@@ -124,10 +124,11 @@ def follow_line(problem: Problem, a, b, table: np.ndarray) -> tuple[np.ndarray, 
     return np.concatenate(path), spent
 
 
-def _fly(problem: Problem, cells: np.ndarray, speed: float | str, pinned=()) -> Flight:
+def _flight_at(problem: Problem, cells: np.ndarray, speed: float | str, pinned=()) -> Flight:
+    """The flight of `cells` at the asked speed ("auto": the speed best for this path)."""
     if speed == "auto":
-        return fly_best_speed(problem, cells, pinned=pinned)
-    return fly(problem, cells, float(speed), pinned=pinned)
+        return flight_at_best_speed(problem, cells, pinned=pinned)
+    return flight_from_cells(problem, cells, float(speed), pinned=pinned)
 
 
 def plan_shortest(problem: Problem, speed: float | str = "auto") -> PlanResult:
@@ -135,7 +136,7 @@ def plan_shortest(problem: Problem, speed: float | str = "auto") -> PlanResult:
     started = time.perf_counter()
     problem.check_pockets()
     search = problem.full_search(problem.distance_table())
-    return make_result("shortest", problem, _fly(problem, search.cells, speed),
+    return make_result("shortest", problem, _flight_at(problem, search.cells, speed),
                        expansions=search.expansions, started_s=started)
 
 
@@ -145,7 +146,7 @@ def plan_direct_astar(problem: Problem, speed: float | str = "auto") -> PlanResu
     problem.check_pockets()
     cells, spent = follow_line(problem, problem.start_cell, problem.goal_cell,
                                 problem.distance_table())
-    return make_result("direct_astar", problem, _fly(problem, cells, speed),
+    return make_result("direct_astar", problem, _flight_at(problem, cells, speed),
                        expansions=spent, started_s=started)
 
 
@@ -160,7 +161,7 @@ def plan_rise_traverse(problem: Problem, speed: float | str = "auto") -> PlanRes
     rise = np.array([(sx, sy, z) for z in range(sz, top + step, step)], dtype=np.int64)
     cells, spent = follow_line(problem, rise[-1], goal, problem.distance_table(CLIMB_WEIGHT))
     path = np.concatenate([rise, cells[1:]])
-    flight = _fly(problem, path, speed, pinned=(len(rise) - 1,))
+    flight = _flight_at(problem, path, speed, pinned=(len(rise) - 1,))
     return make_result("rise_traverse", problem, flight, expansions=spent, started_s=started)
 
 

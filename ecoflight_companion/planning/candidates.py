@@ -14,11 +14,12 @@ in docs/results). Its edges are costed one lattice move at a time, so
 
 So the route the search prefers may, once flown, cost more than another that
 the lattice prices higher. EcoFlight therefore also flies, exactly as its own
-path (`result.fly` at a fixed speed, `result.fly_best_speed` at "auto", then the
-corner polish of `result.make_result`), the least-cost route of the lattice
-costed as flown legs (`leg_table`): every move priced as a stretch of a long
-straight leg in its direction, its rise or drop spread over that leg (vertical
-moves keep their own cost), the energy-aware any-angle view of the lattice.
+path (`result.flight_from_cells` at a fixed speed, `result.flight_at_best_speed`
+at "auto", then the corner polish of `result.make_result`), the least-cost
+route of the lattice costed as flown legs (`leg_table`): every move priced as
+a stretch of a long straight leg in its direction, its rise or drop spread
+over that leg (vertical moves keep their own cost), the energy-aware any-angle
+view of the lattice.
 It keeps the one of least `result.flown` energy. That is one more A* search,
 so a plan takes longer; the candidate keeps every rule the first one does (the
 same simplifier and checks).
@@ -37,8 +38,8 @@ from ecoflight_companion.planning.problem import Problem
 from ecoflight_companion.planning.result import (
     Flight,
     best_flown_speed,
-    fly,
-    fly_best_speed,
+    flight_at_best_speed,
+    flight_from_cells,
     polish_flight,
 )
 from ecoflight_companion.planning.costs import edge_cost_table
@@ -92,10 +93,11 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str
     """The cheapest as flown of `flight` (EcoFlight's own) and the flown-legs route's.
 
     The candidate route is flown as `flight` was: at the fixed speed
-    (`result.fly`), or with "auto" at its own best speed (`result.fly_best_speed`;
-    `flight` gets `result.best_flown_speed`); every flight is polished
-    (`result.polish_flight`) and the cheapest is returned (with "auto", at the
-    speed that flies its polished waypoints cheapest).
+    (`result.flight_from_cells`), or with "auto" at its own best speed
+    (`result.flight_at_best_speed`; `flight` gets `result.best_flown_speed`);
+    every flight is polished (`result.polish_flight`) and the cheapest is
+    returned (with "auto", at the speed that flies its polished waypoints
+    cheapest).
 
     Parameters
     ----------
@@ -119,8 +121,8 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str
     cells, spent = flown_legs_route(problem, flight.speed_mps)
     flights = [best_flown_speed(problem, flight) if automatic else flight]
     if not (cells.shape == flight.cells.shape and np.array_equal(cells, flight.cells)):
-        flights.append(fly_best_speed(problem, cells) if automatic
-                       else fly(problem, cells, flight.speed_mps))
+        flights.append(flight_at_best_speed(problem, cells) if automatic
+                       else flight_from_cells(problem, cells, flight.speed_mps))
     best = min((polish_flight(problem, f) for f in flights), key=lambda f: f.energy_j)
     # the polish moved corners: the speed that flies them cheapest may have moved too
     return (best_flown_speed(problem, best) if automatic else best), spent

@@ -3,7 +3,7 @@
 The paper's Algorithm 1 is A* with g = energy from the start and h an
 estimate of the remaining energy. Here the edge cost is the energy model's
 table at the cruise speed (`Problem.energy_table`), and h is the LP bound of
-`astar.heuristic_vertices` (admissible and consistent, wind included), so each
+`heuristic.heuristic_vertices` (admissible and consistent, wind included), so each
 search returns the least-energy lattice path for that speed.
 
 The speed ("auto") is chosen by alternating the two minimisations:
@@ -43,11 +43,17 @@ import time
 
 import numpy as np
 
-from ecoflight_companion.energy import best_cruise_speed_mps, path_best_speed_mps
+from ecoflight_companion.energy import best_cruise_speed_mps
 from ecoflight_companion.planning.candidates import least_energy_flight
 from ecoflight_companion.planning.problem import Problem, path_cost
 from ecoflight_companion.planning.replan import search_speed_mps
-from ecoflight_companion.planning.result import Flight, PlanResult, fly, make_result
+from ecoflight_companion.planning.result import (
+    Flight,
+    PlanResult,
+    best_speed_mps,
+    flight_from_cells,
+    make_result,
+)
 
 SPEED_TOLERANCE_MPS = 0.05
 MAX_SPEED_ROUNDS = 4
@@ -56,9 +62,10 @@ MAX_SPEED_ROUNDS = 4
 GAP_TOLERANCE = 1e-3
 
 
-def _search_and_fly(problem: Problem, speed_mps: float) -> tuple[Flight, int]:
+def _least_energy_path_flight(problem: Problem, speed_mps: float) -> tuple[Flight, int]:
+    """The flight of the least-energy lattice path at `speed_mps`, and the search's expansions."""
     search = problem.full_search(problem.energy_table(speed_mps))
-    return fly(problem, search.cells, speed_mps), search.expansions
+    return flight_from_cells(problem, search.cells, speed_mps), search.expansions
 
 
 def speed_gap_bound(problem: Problem, cells: np.ndarray, searched_mps: float, least_j: float,
@@ -112,7 +119,7 @@ def plan_ecoflight(problem: Problem, speed: float | str = "auto") -> PlanResult:
     started = time.perf_counter()
     problem.check_pockets()
     if speed != "auto":
-        flight, expansions = _search_and_fly(problem, float(speed))
+        flight, expansions = _least_energy_path_flight(problem, float(speed))
         flight, spent = least_energy_flight(problem, flight, float(speed))  # issue 14
         return make_result("ecoflight", problem, flight, expansions=expansions + spent,
                            started_s=started)
@@ -125,15 +132,15 @@ def plan_ecoflight(problem: Problem, speed: float | str = "auto") -> PlanResult:
     flights: list[Flight] = []
     expansions = search.expansions
     for _ in range(MAX_SPEED_ROUNDS):
-        flight = fly(problem, search.cells, speed_mps)
+        flight = flight_from_cells(problem, search.cells, speed_mps)
         flights.append(flight)
         if len(flight.waypoints_m) < 2:
             break  # start == goal: nothing to fly
         if len(flights) > 1 and flight.energy_j >= min(f.energy_j for f in flights[:-1]):
             break  # no cheaper than before: the alternation has stopped paying
-        next_mps = path_best_speed_mps(model, flight.waypoints_m, problem.wind)
+        next_mps = best_speed_mps(problem, flight.waypoints_m)
         if abs(next_mps - speed_mps) <= SPEED_TOLERANCE_MPS:
-            flights.append(fly(problem, search.cells, next_mps))
+            flights.append(flight_from_cells(problem, search.cells, next_mps))
             break
         if speed_gap_bound(problem, search.cells, searched_mps, search.cost,
                            next_mps) <= GAP_TOLERANCE:

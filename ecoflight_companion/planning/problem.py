@@ -7,7 +7,7 @@ way (NoPathError: enclosed start, enclosed goal, or a ceiling too low).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Sequence
 
 import numpy as np
@@ -18,7 +18,8 @@ from ecoflight_companion.errors import NoPathError, PlanInputError
 from ecoflight_companion.planning.lattice import MOVES, move_vectors_m
 from ecoflight_companion.planning import replan
 from ecoflight_companion.planning.astar import lattice_search
-from ecoflight_companion.planning.waypoints import ACCEPTANCE_RADIUS_M, Keepout
+from ecoflight_companion.planning.clearance import Keepout
+from ecoflight_companion.planning.corners import ACCEPTANCE_RADIUS_M
 from ecoflight_companion.planning.costs import edge_cost_table
 
 #: Expansions spent, before a search, checking that neither end is shut in a
@@ -48,6 +49,14 @@ class Problem:
     including, `start_cell`) and of a vertical descent (`lead_out`: the cells
     after `goal_cell` down to the true goal); its flown segments are judged by
     `flight_occ`, the asked occupancy.
+
+    `memo` keeps what this request computes more than once and depends only on its
+    map, rules, model and wind (shared with its widened problem, which has the same):
+    the string pulling's line of sight along each path (`sight_memo`; a path is
+    flown at several speeds, and what is in sight does not depend on the speed) and
+    the flown energy and duration of waypoints at a speed (`result.flown_in`), their
+    constant-speed energy (`result._path_energy`) and their constant-speed best speed
+    (`result.best_speed_mps`).
     """
 
     map: maps.ObstacleMap
@@ -63,6 +72,7 @@ class Problem:
     flight_occ: maps.Occupancy | None = None
     lead_in: np.ndarray | None = None
     lead_out: np.ndarray | None = None
+    memo: dict = field(default_factory=dict, repr=False)
 
     @property
     def asked_occ(self) -> maps.Occupancy:
@@ -96,6 +106,12 @@ class Problem:
         (start, climb), (goal, descent) = ends
         return replace(self, occ=wide, start_cell=start, goal_cell=goal,
                        flight_occ=self.occ, lead_in=climb, lead_out=descent[::-1])
+
+    def sight_memo(self, cells: np.ndarray) -> dict[int, int]:
+        """The line-of-sight memo of `waypoints.simplify` for the path `cells` flown under
+        `asked_occ` and `keepout` (the same for a widened problem: it is shared)."""
+        key = np.ascontiguousarray(cells, dtype=np.int64).tobytes()
+        return self.memo.setdefault(("sight", key), {})
 
     def to_metres(self, cells: np.ndarray) -> np.ndarray:
         """Voxel centres of cells [N, 3] as ENU metres, float64 [N, 3]."""

@@ -39,7 +39,8 @@ from ecoflight_companion import maps
 from ecoflight_companion.planning.lattice import MOVES
 from ecoflight_companion.planning import astar
 from ecoflight_companion.planning.astar import SearchResult
-from ecoflight_companion.planning.waypoints import Keepout, keepout
+from ecoflight_companion.planning.clearance import Keepout, keepout
+from ecoflight_companion.planning.heuristic import heuristic_tables
 
 #: Bytes per touched brick of a tree: its int64 g (one 4 KiB page), int32 heap positions
 #: and uint8 states (8 x 8 x 8 voxels each).
@@ -112,8 +113,7 @@ class ResumableSearch:
         bits, self.g_limit = astar.precisions(self.box, volume)[0]
         costs = astar.integer_costs(self.table, bits)
         self.costs = reversed_costs(costs) if backward else costs
-        vertices, self.q, self.w, self.corr = astar._heuristic_tables(self.costs, True)
-        self.axes = astar._axes(vertices)
+        self.heuristic = heuristic_tables(self.costs)
         self.state, self.g, self.where, self.keys, self.bricks = astar.search_arrays(volume)
         self.size = 0  # open entries of the heap
         self.touched = 0  # bricks of the arrays written (their pages are resident)
@@ -149,7 +149,7 @@ class ResumableSearch:
         occ = self.occ
         code, expansions, self.keys, self.size, touched = astar._search_box(
             occ.min_free_iz, occ.max_free_iz, self.box, self.costs, astar._MOVES64,
-            astar._NEEDS, *self.axes, self.w, self.corr, self.q, self.root, target,
+            astar._NEEDS, *self.heuristic, self.root, target,
             self.state, self.g, self.where, self.keys, self.size, self.bricks, True,
             int(limit), int(self.g_limit))
         self.touched += touched
@@ -350,7 +350,7 @@ def kept_searches() -> dict:
 
 def occupancy_and_keepout(obstacle_map: maps.ObstacleMap, clearance_m: float,
                           margin_m: float) -> tuple[maps.Occupancy, Keepout]:
-    """`maps.occupancy` and `waypoints.keepout` of the map, from the cache when keeping."""
+    """`maps.occupancy` and `clearance.keepout` of the map, from the cache when keeping."""
     if _KEPT is None:
         return (maps.occupancy(obstacle_map, clearance_m=clearance_m, margin_m=margin_m),
                 keepout(obstacle_map, clearance_m, margin_m))

@@ -1,10 +1,12 @@
 """What every planner returns, and the one way a lattice path becomes a flight.
 
-`fly` turns a lattice path into the flown waypoints at a cruise speed
-(`waypoints.flight_cells`: simplified at the speed it will be flown, every
-segment and every corner cut clear of the buildings by distance, no two
-waypoints closer than the acceptance radius, none collinear) and
-`PlanResult` holds the outcome, for EcoFlight and the baselines alike.
+`flight_from_cells` turns a lattice path into the flown waypoints at a cruise
+speed and costs them (`waypoints.flight_cells`: simplified at the speed it
+will be flown, every segment and every corner cut clear of the buildings by
+distance, no two waypoints closer than the acceptance radius, none collinear)
+and `PlanResult` holds the outcome, for EcoFlight and the baselines alike.
+What a request computes twice (the same flight costed again, the same path
+simplified at another speed) is computed once (`Problem.memo`).
 
 Every flight is costed the way the autopilot flies it (`flown`: the flight
 model's legs with their acceleration, corner speeds and stop at the goal,
@@ -31,7 +33,9 @@ from ecoflight_companion.energy.flight_model import mission_flight
 from ecoflight_companion.planning.problem import Problem, path_cost
 from ecoflight_companion import maps
 from ecoflight_companion.energy.vehicle_limits import profile_limits
-from ecoflight_companion.planning.waypoints import flight_cells, keepout, refine_waypoints
+from ecoflight_companion.planning.clearance import keepout
+from ecoflight_companion.planning.refine import refine_waypoints
+from ecoflight_companion.planning.waypoints import flight_cells
 
 #: Speeds scanned over the profile's range before the flown speed is refined.
 FLOWN_SPEED_SCAN = 13
@@ -92,12 +96,12 @@ class PlanResult:
     is_bound : True for `direct` (ignores obstacles: a lower bound, never uploadable)
     speed_trials : (speed_mps, energy_j) of every path-and-speed the plan costed
     clearance_m, margin_m : what every flown segment and corner cut keeps from the buildings
-        (by distance: `waypoints.Keepout`)
+        (by distance: `clearance.Keepout`)
     acceptance_radius_m : the autopilot acceptance radius the waypoints were made for
         (corner cut and spacing); give the mission the same (`mission.build_mission`)
     unresolved : rule -> places where the waypoints could not keep it: "chords" (a corner
         whose cut could not be kept clear), "close" (two waypoints nearer than the radius),
-        "collinear"; all 0 normally, see `waypoints.Waypoints`
+        "collinear"; all 0 normally, see `refine.Waypoints`
     widened : True when the least-energy path had a corner no cut could keep clear and
         the plan was made again on the widened lattice (`Problem.widened`): then `cells`
         is that lattice's path (with a vertical climb and descent at its ends)
@@ -189,6 +193,23 @@ def with_leads(problem: Problem, cells: np.ndarray,
     return full, sorted(set(pins))
 
 
+def _path_energy(problem: Problem, speed_mps: float):
+    """The model's constant-speed `path_energy_j` at `speed_mps`, as the simplification and
+    the refinement rank their edits with it: each waypoint list once per request
+    (`Problem.memo`; the edits, and the polish after them, ask again for lists costed)."""
+    model, wind, speed = problem.model, problem.wind, float(speed_mps)
+
+    def energy_j(points_m: np.ndarray) -> float:
+        points = np.ascontiguousarray(points_m, dtype=np.float64)
+        key = ("path energy", speed, points.shape, points.tobytes())
+        known = problem.memo.get(key)
+        if known is None:
+            known = problem.memo[key] = model.path_energy_j(points, speed, wind)
+        return known
+
+    return energy_j
+
+
 def _local_energy(problem: Problem, speed_mps: float):
     """A batched sub-path energy for the corner polish, or None.
 
@@ -226,10 +247,34 @@ def _local_energy(problem: Problem, speed_mps: float):
     return energies
 
 
+def flown_in(problem: Problem, waypoints_m: np.ndarray, speed_mps: float) -> tuple[float, float]:
+    """`flown` (energy J, duration s) of waypoints in this problem (its model, radius and
+    wind), each once per request (`Problem.memo`: the speed searches and the result ask
+    again for flights already costed)."""
+    points = np.ascontiguousarray(waypoints_m, dtype=np.float64).reshape(-1, 3)
+    key = ("flown", points.tobytes(), float(speed_mps))
+    known = problem.memo.get(key)
+    if known is None:
+        known = problem.memo[key] = flown(problem.model, points, speed_mps,
+                                          acceptance_radius_m=problem.acceptance_radius_m,
+                                          wind=problem.wind)
+    return known
+
+
+def best_speed_mps(problem: Problem, waypoints_m: np.ndarray) -> float:
+    """`energy.path_best_speed_mps` of waypoints in this problem, each once per request
+    (`Problem.memo`: the same waypoints are often made at two speeds)."""
+    points = np.ascontiguousarray(waypoints_m, dtype=np.float64).reshape(-1, 3)
+    key = ("best speed", points.tobytes())
+    known = problem.memo.get(key)
+    if known is None:
+        known = problem.memo[key] = path_best_speed_mps(problem.model, points, problem.wind)
+    return known
+
+
 def flown_energy_j(problem: Problem, waypoints_m: np.ndarray, speed_mps: float) -> float:
-    """`flown` energy (J) of waypoints in this problem (its model, radius and wind)."""
-    return flown(problem.model, waypoints_m, speed_mps,
-                 acceptance_radius_m=problem.acceptance_radius_m, wind=problem.wind)[0]
+    """`flown` energy (J) of waypoints in this problem (`flown_in`)."""
+    return flown_in(problem, waypoints_m, speed_mps)[0]
 
 
 def _corners_only(points_m: np.ndarray) -> np.ndarray:
@@ -241,23 +286,20 @@ def _corners_only(points_m: np.ndarray) -> np.ndarray:
     return points_m[np.concatenate([[0], turns, [len(points_m) - 1]])]
 
 
-def fly(problem: Problem, cells: np.ndarray, speed_mps: float, *,
-        pinned: Sequence[int] = (), polish: bool = False) -> Flight:
+def flight_from_cells(problem: Problem, cells: np.ndarray, speed_mps: float, *,
+                      pinned: Sequence[int] = (), polish: bool = False) -> Flight:
     """The waypoints of `cells` at `speed_mps` (`waypoints.flight_cells`), and their energy.
 
     Without `polish` the corners stay on the lattice path unless a corner cut
     needs them moved; `polish_flight` (which `make_result` applies) does the rest.
     """
-    model, wind = problem.model, problem.wind
-
-    def energy_j(points_m: np.ndarray) -> float:
-        return model.path_energy_j(points_m, speed_mps, wind)
-
     cells, pinned = with_leads(problem, cells, pinned)
     rule = problem.keepout or keepout(problem.map, problem.clearance_m, problem.margin_m)
-    made = flight_cells(cells, problem.asked_occ, rule, energy_j, problem.to_metres,
-                        pinned=pinned, acceptance_radius_m=problem.acceptance_radius_m,
-                        local_energy_j=_local_energy(problem, speed_mps), polish=polish)
+    made = flight_cells(cells, problem.asked_occ, rule, _path_energy(problem, speed_mps),
+                        problem.to_metres, pinned=pinned,
+                        acceptance_radius_m=problem.acceptance_radius_m,
+                        local_energy_j=_local_energy(problem, speed_mps), polish=polish,
+                        sight=problem.sight_memo(cells))
     waypoints = problem.to_metres(made.cells)
     after = flown_energy_j(problem, waypoints, speed_mps)
     pins = tuple(tuple(int(v) for v in cells[p]) for p in pinned if 0 < p < len(cells) - 1)
@@ -265,19 +307,15 @@ def fly(problem: Problem, cells: np.ndarray, speed_mps: float, *,
 
 
 def polish_flight(problem: Problem, flight: Flight) -> Flight:
-    """`flight` with its corners polished (`waypoints.refine_waypoints`): never dearer
+    """`flight` with its corners polished (`refine.refine_waypoints`): never dearer
     as flown (a polish the flight model prices higher is not taken)."""
     if flight.polished or len(flight.waypoints_m) <= 2:
         return flight
-    model, wind, speed = problem.model, problem.wind, flight.speed_mps
-
-    def energy_j(points_m: np.ndarray) -> float:
-        return model.path_energy_j(points_m, speed, wind)
-
+    speed = flight.speed_mps
     rule = problem.keepout or keepout(problem.map, problem.clearance_m, problem.margin_m)
     cells = np.column_stack(maps.enu_to_cell(problem.map, *flight.waypoints_m.T))
-    made = refine_waypoints(cells, problem.asked_occ, rule, energy_j, problem.to_metres,
-                            pinned_cells=flight.pinned_cells,
+    made = refine_waypoints(cells, problem.asked_occ, rule, _path_energy(problem, speed),
+                            problem.to_metres, pinned_cells=flight.pinned_cells,
                             acceptance_radius_m=problem.acceptance_radius_m,
                             local_energy_j=_local_energy(problem, speed), polish=True)
     waypoints = problem.to_metres(made.cells)
@@ -288,8 +326,9 @@ def polish_flight(problem: Problem, flight: Flight) -> Flight:
                                unresolved=made.unresolved, polished=True)
 
 
-def fly_best_speed(problem: Problem, cells: np.ndarray, *, pinned: Sequence[int] = ()) -> Flight:
-    """`fly` at the speed that makes this path's flight cheapest.
+def flight_at_best_speed(problem: Problem, cells: np.ndarray, *,
+                         pinned: Sequence[int] = ()) -> Flight:
+    """`flight_from_cells` at the speed that makes this path's flight cheapest.
 
     The speed best for the lattice path is found first; the path is simplified
     at it; then the speed best for the simplified waypoints is found, and the
@@ -297,11 +336,12 @@ def fly_best_speed(problem: Problem, cells: np.ndarray, *, pinned: Sequence[int]
     then gets the speed that flies its waypoints cheapest (`best_flown_speed`).
     """
     if len(cells) < 2:
-        return fly(problem, cells, problem.model.profile.min_speed_mps, pinned=pinned)
-    speed = path_best_speed_mps(problem.model, problem.to_metres(cells), problem.wind)
-    first = fly(problem, cells, speed, pinned=pinned)
-    speed = path_best_speed_mps(problem.model, first.waypoints_m, problem.wind)
-    second = fly(problem, cells, speed, pinned=pinned)
+        return flight_from_cells(problem, cells, problem.model.profile.min_speed_mps,
+                                 pinned=pinned)
+    speed = best_speed_mps(problem, problem.to_metres(cells))
+    first = flight_from_cells(problem, cells, speed, pinned=pinned)
+    speed = best_speed_mps(problem, first.waypoints_m)
+    second = flight_from_cells(problem, cells, speed, pinned=pinned)
     return best_flown_speed(problem, min(first, second, key=lambda f: f.energy_j))
 
 
@@ -350,7 +390,7 @@ def make_result(
         if speed_trials and polished.energy_j != flight.energy_j:
             speed_trials = list(speed_trials) + [(polished.speed_mps, polished.energy_j)]
         flight = polished
-    model, wind, speed = problem.model, problem.wind, flight.speed_mps
+    speed = flight.speed_mps
     waypoints = flight.waypoints_m
     moving = len(waypoints) > 1
     before = flight.energy_j if is_bound else flown_energy_j(
@@ -364,8 +404,7 @@ def make_result(
         lattice_energy_j=path_cost(flight.cells, problem.energy_table(speed)),
         energy_before_j=before,
         length_m=float(np.linalg.norm(np.diff(waypoints, axis=0), axis=1).sum()),
-        duration_s=flown(model, waypoints, speed, acceptance_radius_m=problem.acceptance_radius_m,
-                         wind=wind)[1] if moving else 0.0,
+        duration_s=flown_in(problem, waypoints, speed)[1] if moving else 0.0,
         expansions=int(expansions),
         planning_s=time.perf_counter() - started_s,
         waypoints_before=len(flight.cells),

@@ -16,7 +16,9 @@ status that says whose fault it is:
 
 Clients never name a file: missions are named by the ids the daemon gives.
 The app talks to a `Service` (daemon.py) through the methods listed in
-`ServiceProtocol`; it holds no state of its own.
+`ServiceProtocol`; it holds no state of its own. The goal body is one table,
+`GOAL_BODY` (`schema`): `parse_goal` validates with it and OPENAPI's "Goal"
+is made from it.
 """
 
 from __future__ import annotations
@@ -24,14 +26,13 @@ from __future__ import annotations
 import hmac
 import json
 import logging
-import math
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from typing import Protocol
 
 from aiohttp import web
 
-from ecoflight_companion.cli.common import MAX_MARGIN_M
+from ecoflight_companion.checks import MAX_MARGIN_M
 from ecoflight_companion.errors import (
     EcoFlightError,
     InputError,
@@ -39,6 +40,17 @@ from ecoflight_companion.errors import (
     LinkError,
     NoPathError,
     VerificationError,
+)
+from ecoflight_companion.service.schema import (
+    BadRequest,
+    Body,
+    Choice,
+    Field,
+    Flag,
+    Number,
+    OneOf,
+    Triple,
+    shown,
 )
 from ecoflight_companion.vehicle.mission import ENDINGS as END_ACTIONS
 
@@ -55,10 +67,6 @@ MAX_GOAL_HEIGHT_M = 10_000.0
 MAX_SPEED_MPS = 150.0
 _log = logging.getLogger(__name__)
 _MAX_BODY = web.AppKey("max_body_bytes", int)
-
-
-class BadRequest(InputError):
-    """A request body that does not follow the schema (HTTP 400)."""
 
 
 @dataclass(frozen=True)
@@ -84,35 +92,47 @@ class GoalRequest:
         """The request as it was accepted (written to the state dir)."""
         goal = (list(self.goal_m) if self.goal_m is not None else "home"
                 if self.goal_geodetic is None else
-                dict(zip(("lat", "lon", "alt_rel"), self.goal_geodetic)))
+                dict(zip(("lat", "lon", "alt_rel"), self.goal_geodetic, strict=True)))
         return {"goal": goal, "speed": self.speed, "end": self.end,
                 "start_mission": self.start_mission, "clearance": self.clearance_m,
                 "margin": self.margin_m}
 
 
-def _number(value: object, limit: float = math.inf) -> bool:
-    """A JSON number (not a boolean) that is finite and at most `limit` in size."""
-    if not isinstance(value, (int, float)) or isinstance(value, bool):
-        return False
-    try:
-        number = float(value)  # a 400-digit integer has no float: too large
-    except OverflowError:
-        return False
-    return math.isfinite(number) and abs(number) <= limit
+_HORIZONTAL_M = Number(-MAX_GOAL_M, MAX_GOAL_M, "metres")
+_VERTICAL_M = Number(-MAX_GOAL_HEIGHT_M, MAX_GOAL_HEIGHT_M, "metres")
+_GOAL_LOCAL = Triple((("x", _HORIZONTAL_M), ("y", _HORIZONTAL_M), ("z", _VERTICAL_M)),
+                     shape="three finite numbers [x, y, z] in metres",
+                     description="local ENU metres of the map")
+_GOAL_GEODETIC = Triple(
+    (("lat", Number(-90.0, 90.0, "degrees")), ("lon", Number(-180.0, 180.0, "degrees")),
+     ("alt_rel", Number(-MAX_GOAL_HEIGHT_M, MAX_GOAL_HEIGHT_M, "metres above home"))),
+    shape='{"lat", "lon", "alt_rel"} with finite numbers (degrees, metres above home) and '
+          "no other keys", as_object=True)
 
-
-def _show(value: object) -> str:
-    """A client's value for a sentence: a string quoted, anything else as JSON, cut to
-    60 characters."""
-    try:
-        text = repr(value) if isinstance(value, str) else json.dumps(value)
-    except (ValueError, TypeError, RecursionError):
-        text = repr(type(value).__name__)
-    return text if len(text) <= 60 else f"{text[:40]}... ({len(text)} characters)"
+#: The POST /v1/goals body: `parse_goal` validates with it, OPENAPI describes it.
+GOAL_BODY = Body((
+    Field("goal", OneOf((_GOAL_LOCAL, _GOAL_GEODETIC),
+                        phrase='[x, y, z] or {"lat", "lon", "alt_rel"}'), required=True),
+    Field("speed", OneOf((Choice(("auto",)),
+                          Number(0.0, MAX_SPEED_MPS, "m/s", exclusive_minimum=True))),
+          default="auto", description="cruise ground speed, m/s (auto: the energy-best)"),
+    Field("end", Choice(END_ACTIONS), default="land",
+          description="what the vehicle does at the goal"),
+    Field("start_mission", Flag(), default=False,
+          description="arm and start the mission once it is verified on the vehicle"),
+    # The map bounds both further: the clearance below its ceiling, the margin to half
+    # its narrower side (goals.GoalWorkflow checks them against the map it holds: 400 too).
+    Field("clearance", Number(0.0, MAX_GOAL_HEIGHT_M, "metres"),
+          description="metres over roofs (default the daemon's --clearance; below the map's "
+                      "ceiling)"),
+    Field("margin", Number(0.0, MAX_MARGIN_M, "metres"),
+          description="metres beside walls (default the daemon's --margin; at most half the "
+                      "map's narrower side)"),
+))
 
 
 def parse_goal(body: object) -> GoalRequest:
-    """Validate a POST /v1/goals body.
+    """Validate a POST /v1/goals body against GOAL_BODY.
 
     Parameters
     ----------
@@ -137,65 +157,19 @@ def parse_goal(body: object) -> GoalRequest:
     -------
     >>> parse_goal({"goal": [10, 20, 30], "speed": 8}).goal_m
     (10.0, 20.0, 30.0)
+    >>> try:
+    ...     parse_goal({"goal": {"lat": 91, "lon": 8, "alt_rel": 30}})
+    ... except BadRequest as error:
+    ...     print(error)
+    goal lat 91 must be a number of degrees from -90 to 90.
     """
-    if not isinstance(body, dict):
-        raise BadRequest(f"the body must be a JSON object, got {type(body).__name__}.")
-    unknown = sorted(set(body) - set(_KEYS))
-    if unknown:
-        raise BadRequest(f"unknown key {_show(unknown[0])}; expected {', '.join(_KEYS)}.")
-    if "goal" not in body:
-        raise BadRequest("the key 'goal' is missing; expected [x, y, z] or "
-                         "{\"lat\", \"lon\", \"alt_rel\"}.")
-    goal = body["goal"]
-    goal_m = goal_geodetic = None
-    if isinstance(goal, list):
-        if len(goal) != 3 or not all(_number(v) for v in goal):
-            raise BadRequest(f"goal {_show(goal)} must be three finite numbers [x, y, z] in "
-                             "metres.")
-        x, y, z = goal
-        if not (_number(x, MAX_GOAL_M) and _number(y, MAX_GOAL_M)
-                and _number(z, MAX_GOAL_HEIGHT_M)):
-            raise BadRequest(f"goal {_show(goal)} is too far: expected x and y within "
-                             f"{MAX_GOAL_M:g} m and z within {MAX_GOAL_HEIGHT_M:g} m of the "
-                             "map's origin.")
-        goal_m = tuple(float(v) for v in goal)
-    elif isinstance(goal, dict):
-        if set(goal) != {"lat", "lon", "alt_rel"} or not all(_number(v) for v in goal.values()):
-            raise BadRequest(f"goal {_show(goal)} must be {{\"lat\", \"lon\", \"alt_rel\"}} "
-                             "with finite numbers (degrees, metres above home) and no other "
-                             "keys.")
-        if not (-90 <= goal["lat"] <= 90 and -180 <= goal["lon"] <= 180):
-            raise BadRequest(f"goal lat {_show(goal['lat'])}, lon {_show(goal['lon'])} are not "
-                             "a latitude in -90..90 and a longitude in -180..180 degrees.")
-        if not _number(goal["alt_rel"], MAX_GOAL_HEIGHT_M):
-            raise BadRequest(f"goal alt_rel {_show(goal['alt_rel'])} must be within "
-                             f"{MAX_GOAL_HEIGHT_M:g} m of home.")
-        goal_geodetic = (float(goal["lat"]), float(goal["lon"]), float(goal["alt_rel"]))
-    else:
-        raise BadRequest(f"goal {_show(goal)} must be [x, y, z] or "
-                         "{\"lat\", \"lon\", \"alt_rel\"}.")
-    speed = body.get("speed", "auto")
-    if speed != "auto" and not (_number(speed, MAX_SPEED_MPS) and speed > 0):
-        raise BadRequest(f"speed {_show(speed)} must be \"auto\" or a number of m/s above 0 "
-                         f"and at most {MAX_SPEED_MPS:g}.")
-    end = body.get("end", "land")
-    if end not in END_ACTIONS:
-        raise BadRequest(f"end {_show(end)} must be one of {', '.join(END_ACTIONS)}.")
-    start_mission = body.get("start_mission", False)
-    if not isinstance(start_mission, bool):
-        raise BadRequest(f"start_mission {_show(start_mission)} must be true or false.")
-    keepout = []
-    for key, limit in (("clearance", MAX_GOAL_HEIGHT_M), ("margin", MAX_MARGIN_M)):
-        value = body.get(key)
-        if value is not None and not (_number(value, limit) and value >= 0):
-            raise BadRequest(f"{key} {_show(value)} must be a number of metres from 0 to "
-                             f"{limit:g}.")
-        keepout.append(None if value is None else float(value))
-    return GoalRequest(goal_m, goal_geodetic, speed if speed == "auto" else float(speed),
-                       end, start_mission, *keepout)
-
-
-_KEYS = ("goal", "speed", "end", "start_mission", "clearance", "margin")
+    values = GOAL_BODY.parse(body)
+    local = isinstance(body["goal"], list)
+    return GoalRequest(goal_m=values["goal"] if local else None,
+                       goal_geodetic=None if local else values["goal"],
+                       speed=values["speed"], end=values["end"],
+                       start_mission=values["start_mission"],
+                       clearance_m=values["clearance"], margin_m=values["margin"])
 
 
 class ServiceProtocol(Protocol):
@@ -319,7 +293,7 @@ def make_app(service: ServiceProtocol, *, token: str | None = None,
     async def get_mission(request: web.Request) -> web.Response:
         mission = service.mission(request.match_info["id"])
         if mission is None:
-            return error_response(404, f"no mission {_show(request.match_info['id'])}; "
+            return error_response(404, f"no mission {shown(request.match_info['id'])}; "
                                        "GET /v1/missions lists them.")
         return web.json_response(mission)
 
@@ -329,7 +303,7 @@ def make_app(service: ServiceProtocol, *, token: str | None = None,
             raise BadRequest("POST /v1/missions/{id}/start takes no body (or {}).")
         mission_id = request.match_info["id"]
         if service.mission(mission_id) is None:
-            return error_response(404, f"no mission {_show(mission_id)}; GET /v1/missions "
+            return error_response(404, f"no mission {shown(mission_id)}; GET /v1/missions "
                                        "lists them.")
         return web.json_response(await service.start_mission(mission_id))
 
@@ -379,39 +353,7 @@ OPENAPI: dict = {
         "schemas": {
             "Error": {"type": "object", "required": ["error"],
                       "properties": {"error": {"type": "string"}}},
-            "Goal": {
-                "type": "object", "required": ["goal"], "additionalProperties": False,
-                "properties": {
-                    "goal": {"oneOf": [
-                        {"type": "array", "items": {"type": "number"}, "minItems": 3,
-                         "maxItems": 3, "description": "x, y, z: local ENU metres of the map "
-                         f"(|x|, |y| <= {MAX_GOAL_M:g}, |z| <= {MAX_GOAL_HEIGHT_M:g})"},
-                        {"type": "object", "required": ["lat", "lon", "alt_rel"],
-                         "additionalProperties": False,
-                         "properties": {"lat": {"type": "number", "minimum": -90, "maximum": 90},
-                                        "lon": {"type": "number", "minimum": -180,
-                                                "maximum": 180},
-                                        "alt_rel": {"type": "number",
-                                                    "minimum": -MAX_GOAL_HEIGHT_M,
-                                                    "maximum": MAX_GOAL_HEIGHT_M,
-                                                    "description": "metres above home"}}},
-                    ]},
-                    "speed": {"oneOf": [{"type": "string", "enum": ["auto"]},
-                                        {"type": "number", "exclusiveMinimum": 0,
-                                         "maximum": MAX_SPEED_MPS}],
-                              "default": "auto", "description": "cruise ground speed, m/s"},
-                    "end": {"type": "string", "enum": list(END_ACTIONS), "default": "land"},
-                    "start_mission": {"type": "boolean", "default": False},
-                    "clearance": {"type": "number", "minimum": 0,
-                                  "maximum": MAX_GOAL_HEIGHT_M,
-                                  "description": "metres over roofs (default the daemon's "
-                                                 "--clearance; below the map's ceiling)"},
-                    "margin": {"type": "number", "minimum": 0, "maximum": MAX_MARGIN_M,
-                               "description": "metres beside walls (default the daemon's "
-                                              "--margin; at most half the map's narrower "
-                                              "side)"},
-                },
-            },
+            "Goal": GOAL_BODY.openapi(),
             "GoalResult": {"type": "object", "required": ["mission_id", "goal_id", "summary"],
                            "properties": {"mission_id": {"type": "string"},
                                           "goal_id": {"type": "string"},
@@ -478,5 +420,5 @@ OPENAPI: dict = {
     },
 }
 
-__all__ = ["make_app", "parse_goal", "GoalRequest", "BadRequest", "ServiceProtocol",
+__all__ = ["make_app", "parse_goal", "GoalRequest", "GOAL_BODY", "BadRequest", "ServiceProtocol",
            "status_for", "OPENAPI", "MAX_BODY_BYTES"]

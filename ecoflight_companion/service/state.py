@@ -1,10 +1,11 @@
-"""The daemon's state directory: every accepted goal and every mission, written atomically.
+"""The daemon's state directory: every accepted goal and every mission, written atomically;
+and its `Ledger`, the records in memory.
 
 Layout under the state dir::
 
     goals/g000001.json        one accepted goal: the request, its status, its mission
     missions/m000001.json     one mission: its items, waypoints, summary, status
-    missions/m000001.plan     the files the pipeline writes (.plan, .waypoints, backup)
+    missions/m000001.plan     the files an upload writes (.plan, .waypoints, backup)
 
 A record is written (temporary file, fsync, `os.replace`, fsync of the
 directory) before the daemon acts on it, so after a crash every file is
@@ -26,15 +27,19 @@ from dataclasses import asdict, dataclass, field, fields
 from datetime import datetime, timezone
 from pathlib import Path
 
-from ecoflight_companion.cli.common import shown
+from ecoflight_companion.checks import shown
+from ecoflight_companion.atomic_file import write_json_atomic
 from ecoflight_companion.errors import InputError
-from ecoflight_companion.vehicle.mission import MISSION_ITEM_FIELDS, MissionItem
+from ecoflight_companion.vehicle.mission_item import MISSION_ITEM_FIELDS, MissionItem
 
 GOAL_STATES = ("accepted", "planning", "verified", "rejected", "failed", "interrupted")
 #: "unreadable": a record whose stored items are malformed (`StateDir.load_missions`);
 #: what it held is unknown, so it is never compared with the vehicle nor flown.
-MISSION_STATES = ("planned", "verified", "started", "completed", "failed", "cleared",
-                  "superseded", "interrupted", "unreadable")
+#: "stopped": landed and disarmed before the end of the mission (a failsafe, a pilot).
+MISSION_STATES = ("planned", "verified", "started", "completed", "stopped", "failed",
+                  "cleared", "superseded", "interrupted", "unreadable")
+#: Mission states whose mission the vehicle should hold.
+ACTIVE_STATES = ("verified", "started", "completed")
 _ID = re.compile(r"^[gm]\d{6}$")
 _log = logging.getLogger("ecoflight.daemon")
 
@@ -51,7 +56,7 @@ def valid_id(text: str) -> bool:
 
 @dataclass
 class GoalRecord:
-    """One accepted goal. `request` is the validated body (see daemon_api.GoalRequest)."""
+    """One accepted goal. `request` is the validated body (see api.GoalRequest)."""
 
     id: str
     request: dict
@@ -108,37 +113,6 @@ def items_problem(items: object) -> str | None:
     return None
 
 
-def items_to_json(items: Sequence[MissionItem]) -> list[dict]:
-    """MissionItems as JSON-ready dicts (NaN -> null: the state files stay strict JSON)."""
-    return [{k: (None if isinstance(v, float) and math.isnan(v) else v)
-             for k, v in asdict(item).items()} for item in items]
-
-
-def write_json_atomic(path: Path, value: object) -> None:
-    """Write `value` as JSON to `path` so that a crash leaves the old or the new file whole.
-
-    Raises
-    ------
-    InputError
-        If the file cannot be written (names the file and the reason).
-    """
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        with open(tmp, "w", encoding="utf-8") as file:
-            json.dump(value, file, indent=1, sort_keys=True, allow_nan=False)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(tmp, path)
-        # The rename is durable only once the directory entry is on disk too.
-        directory = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(directory)
-        finally:
-            os.close(directory)
-    except OSError as error:
-        raise InputError(f"cannot write state file {path}: {error.strerror}.") from None
-
-
 class StateDir:
     """The goals and missions of one daemon, on disk.
 
@@ -155,7 +129,8 @@ class StateDir:
 
     Example
     -------
-    >>> state = StateDir("/var/lib/ecoflight")
+    >>> import tempfile
+    >>> state = StateDir(tempfile.mkdtemp())   # on the companion: /var/lib/ecoflight
     >>> goal = state.new_goal({"goal": [10.0, 20.0, 30.0]})
     >>> state.load_goals()[goal.id].status
     'accepted'
@@ -194,7 +169,7 @@ class StateDir:
         return self._next_id("m")
 
     def mission_out(self, mission_id: str) -> Path:
-        """Where the pipeline writes a mission's .plan (and, beside it, .waypoints and backup)."""
+        """Where an upload writes a mission's .plan (and, beside it, .waypoints and backup)."""
         return self.missions_dir / f"{mission_id}.plan"
 
     def save_goal(self, goal: GoalRecord) -> None:
@@ -249,5 +224,94 @@ class StateDir:
         return records
 
 
-__all__ = ["StateDir", "GoalRecord", "MissionRecord", "GOAL_STATES", "MISSION_STATES",
-           "items_to_json", "items_problem", "write_json_atomic", "utc_now", "valid_id"]
+class Ledger:
+    """One daemon's goals and missions in memory, every change written to `state` first.
+
+    Parameters
+    ----------
+    state : StateDir
+        Loaded at once. A goal that was being planned when an earlier daemon
+        stopped, its mission not uploaded, becomes "interrupted": it is kept,
+        not re-flown unasked (the vehicle may be anywhere by now).
+
+    Raises
+    ------
+    InputError
+        A record on disk this module did not write.
+
+    Example
+    -------
+    >>> import tempfile
+    >>> ledger = Ledger(StateDir(tempfile.mkdtemp()))
+    >>> goal = ledger.new_goal({"goal": [10.0, 20.0, 30.0]})
+    >>> ledger.set_goal(goal, "rejected", "no path.")
+    >>> ledger.last_goal().status
+    'rejected'
+    """
+
+    def __init__(self, state: StateDir) -> None:
+        self.state = state
+        self.goals: dict[str, GoalRecord] = state.load_goals()
+        self.records: dict[str, MissionRecord] = state.load_missions()
+        for goal in self.goals.values():
+            pending = self.records.get(goal.mission_id or "")
+            if goal.status in ("accepted", "planning") and (
+                    pending is None or pending.status != "planned"):
+                self.set_goal(goal, "interrupted", "the daemon stopped before this goal's "
+                              "mission was uploaded; post it again.")
+        #: Missions flying when an earlier daemon stopped: this one may never see them in
+        #: the air, only landed at their end.
+        self.resumed = {r.id for r in self.records.values() if r.status == "started"}
+        #: Missions started by this daemon that the vehicle has not yet reported flying.
+        self.starting: set[str] = set()
+
+    def current(self, states: Sequence[str] = ACTIVE_STATES) -> MissionRecord | None:
+        """The newest mission in one of `states`."""
+        for record in reversed(self.records.values()):
+            if record.status in states:
+                return record
+        return None
+
+    def last_goal(self) -> GoalRecord | None:
+        return next(reversed(self.goals.values()), None)
+
+    def new_goal(self, request: dict) -> GoalRecord:
+        """A new accepted goal, written."""
+        goal = self.state.new_goal(request)
+        self.goals[goal.id] = goal
+        return goal
+
+    def add_mission(self, goal: GoalRecord, record: MissionRecord) -> None:
+        """Write `record`, planned for `goal` (before anything reaches the vehicle)."""
+        self.records[record.id] = record
+        self.state.save_mission(record)
+        goal.mission_id = record.id
+        self.state.save_goal(goal)
+
+    def set_goal(self, goal: GoalRecord, status: str, error: str | None = None) -> None:
+        goal.status = status
+        goal.error = error
+        self.state.save_goal(goal)
+
+    def set_mission(self, record: MissionRecord, status: str,
+                    error: str | None = None) -> None:
+        record.status = status
+        record.error = error
+        self.state.save_mission(record)
+
+    def started(self, record: MissionRecord) -> None:
+        """`record` was started on the vehicle just now."""
+        self.starting.add(record.id)
+        self.set_mission(record, "started")
+
+    def retire_held(self, status: str, keep: MissionRecord | None = None) -> None:
+        """Every mission the vehicle may hold (planned or active) but `keep` becomes
+        `status`: "superseded" by a new upload, "cleared" off the vehicle."""
+        for record in self.records.values():
+            if record is not keep and record.status in ACTIVE_STATES + ("planned",):
+                self.set_mission(record, status)
+
+
+__all__ = ["StateDir", "Ledger", "GoalRecord", "MissionRecord", "GOAL_STATES", "MISSION_STATES",
+           "ACTIVE_STATES", "items_problem", "utc_now",
+           "valid_id"]

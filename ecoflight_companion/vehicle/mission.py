@@ -1,10 +1,7 @@
 """Waypoints (local ENU metres) -> the MAVLink mission an autopilot flies.
 
-A `MissionItem` is exactly one MISSION_ITEM_INT (the fields MAVSDK's
-``mission_raw`` and the MAVLink mission protocol carry), and holds what the
-wire holds: integers for the integer fields and float32-rounded values for
-the float ones, so an item read back from a vehicle or a file compares equal
-to the one sent (NaN equals NaN here, as MAVLink uses NaN for "unchanged").
+A `Mission` is its items (`ecoflight_companion.vehicle.mission_item`), the
+autopilot flavour they are laid out for, home and a summary.
 
 `build_mission` lays out, in order:
 
@@ -30,32 +27,24 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import astuple, dataclass, fields
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pymap3d
-from pymavlink import mavutil
 
 from ecoflight_companion import maps
 from ecoflight_companion.errors import MissionError
 from ecoflight_companion.maps import ObstacleMap
-
-mav = mavutil.mavlink
+from ecoflight_companion.vehicle.mission_item import (
+    MissionItem,
+    float32,
+    mav,
+    mission_item,
+    to_dege7,
+)
 
 FLAVOURS = ("px4", "ardupilot")
 ENDINGS = ("land", "loiter", "rtl")
-
-#: Frames whose x, y are latitude, longitude in degE7 (the others carry plain integers).
-GLOBAL_FRAMES = frozenset(
-    {
-        mav.MAV_FRAME_GLOBAL,
-        mav.MAV_FRAME_GLOBAL_INT,
-        mav.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-        mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-        mav.MAV_FRAME_GLOBAL_TERRAIN_ALT,
-        mav.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
-    }
-)
 
 #: Longest mission built unless told otherwise: well inside the smallest
 #: ArduPilot boards' mission storage (about 700 items) and PX4's dataman.
@@ -67,83 +56,12 @@ DEFAULT_MAX_ITEMS = 500
 HOME_OBSTACLE_TOLERANCE_M = 0.5
 
 _RELATIVE_FRAMES = (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
-_INT_FIELDS = ("seq", "frame", "command", "current", "autocontinue", "x", "y", "mission_type")
-_FLOAT_FIELDS = ("param1", "param2", "param3", "param4", "z")
 
 
 def check_choice(name: str, value: object, choices: Sequence[str]) -> None:
     """MissionError unless `value` is one of `choices`."""
     if value not in choices:
         raise MissionError(f"{name} {value!r} is not one of {', '.join(choices)}.")
-
-
-def float32(value: float) -> float:
-    """`value` rounded to the nearest float32, as MAVLink carries it (a Python float)."""
-    return float(np.float32(value))
-
-
-def to_dege7(degrees: float) -> int:
-    """Degrees -> the integer degE7 of MISSION_ITEM_INT x/y (round half away from zero)."""
-    return int(math.floor(abs(degrees) * 1e7 + 0.5)) * (1 if degrees >= 0 else -1)
-
-
-@dataclass(frozen=True)
-class MissionItem:
-    """One MAVLink MISSION_ITEM_INT (target ids aside), field for field.
-
-    x, y are latitude, longitude in degE7 for the global frames (see
-    `GLOBAL_FRAMES`), z metres in the frame's altitude sense. The constructor
-    coerces the integer fields to int and the float fields to float32 values,
-    so equality means "the same on the wire"; NaN equals NaN.
-
-    Example
-    -------
-    >>> a = MissionItem(0, 6, 16, 1, 1, 0.0, 2.0, 0.0, float("nan"), 473977420, 85455940, 30.1, 0)
-    >>> a == MissionItem(0, 6, 16, 1, 1, 0, 2, 0, float("nan"), 473977420, 85455940, 30.1, 0)
-    True
-    >>> a.z
-    30.100000381469727
-    """
-
-    seq: int
-    frame: int
-    command: int
-    current: int
-    autocontinue: int
-    param1: float
-    param2: float
-    param3: float
-    param4: float
-    x: int
-    y: int
-    z: float
-    mission_type: int = mav.MAV_MISSION_TYPE_MISSION
-
-    def __post_init__(self) -> None:
-        for name in _INT_FIELDS:
-            object.__setattr__(self, name, int(getattr(self, name)))
-        for name in _FLOAT_FIELDS:
-            object.__setattr__(self, name, float32(getattr(self, name)))
-
-    def _key(self) -> tuple:
-        # NaN is "no value" in MAVLink params: two NaNs mean the same item.
-        return tuple("nan" if isinstance(v, float) and math.isnan(v) else v for v in astuple(self))
-
-    def __eq__(self, other: object) -> bool:
-        if not isinstance(other, MissionItem):
-            return NotImplemented
-        return self._key() == other._key()
-
-    def __hash__(self) -> int:
-        return hash(self._key())
-
-    @property
-    def params(self) -> tuple[float, float, float, float]:
-        """(param1, param2, param3, param4)."""
-        return (self.param1, self.param2, self.param3, self.param4)
-
-
-MISSION_ITEM_FIELDS = tuple(f.name for f in fields(MissionItem))
 
 
 @dataclass(frozen=True)
@@ -202,20 +120,14 @@ def home_item(home: tuple[float, float, float]) -> MissionItem:
     and what Mission Planner writes on line 0 of a .waypoints file.
     """
     lat, lon, alt = home
-    return MissionItem(
-        0, mav.MAV_FRAME_GLOBAL, mav.MAV_CMD_NAV_WAYPOINT, 1, 1,
-        0.0, 0.0, 0.0, 0.0, to_dege7(lat), to_dege7(lon), alt,
-    )
+    return mission_item(mav.MAV_CMD_NAV_WAYPOINT, frame=mav.MAV_FRAME_GLOBAL, current=1,
+                        x=to_dege7(lat), y=to_dege7(lon), z=alt)
 
 
 def resequence(items: Sequence[MissionItem]) -> tuple[MissionItem, ...]:
     """The items numbered 0..n-1, item 0 marked current (as MAVSDK's importers do)."""
-    out = []
-    for seq, item in enumerate(items):
-        values = dict(zip(MISSION_ITEM_FIELDS, astuple(item)))
-        values.update(seq=seq, current=1 if seq == 0 else 0)
-        out.append(MissionItem(**values))
-    return tuple(out)
+    return tuple(replace(item, seq=seq, current=1 if seq == 0 else 0)
+                 for seq, item in enumerate(items))
 
 
 def summarize(
@@ -463,31 +375,30 @@ def build_mission(
     no_position = mav.MAV_FRAME_MISSION
     nan = float("nan")
 
-    def item(frame, command, p1=0.0, p2=0.0, p3=0.0, p4=0.0, x=0, y=0, z=0.0) -> MissionItem:
-        return MissionItem(0, frame, command, 0, 1, p1, p2, p3, p4, x, y, z)
-
     items = [home_item(home)] if flavour == "ardupilot" else []
     if on_ground:
         take_off_m = _check_take_off(obstacle_map, points[0], home_x, home_y, home_ground_m)
-        items.append(item(relative, mav.MAV_CMD_NAV_TAKEOFF, p4=nan,
-                          x=to_dege7(home[0]), y=to_dege7(home[1]), z=take_off_m))
-    items.append(item(no_position, mav.MAV_CMD_DO_CHANGE_SPEED,
-                      p1=mav.SPEED_TYPE_GROUNDSPEED, p2=cruise_speed_mps, p3=-1.0))
+        items.append(mission_item(mav.MAV_CMD_NAV_TAKEOFF, frame=relative, param4=nan,
+                                  x=to_dege7(home[0]), y=to_dege7(home[1]), z=take_off_m))
+    items.append(mission_item(mav.MAV_CMD_DO_CHANGE_SPEED, frame=no_position,
+                              param1=mav.SPEED_TYPE_GROUNDSPEED, param2=cruise_speed_mps,
+                              param3=-1.0))
     items.extend(
-        item(relative, mav.MAV_CMD_NAV_WAYPOINT, p2=acceptance_radius_m, p4=nan, x=x, y=y, z=z)
-        for x, y, z in zip(lat_e7, lon_e7, rel_alt_m)
+        mission_item(mav.MAV_CMD_NAV_WAYPOINT, frame=relative, param2=acceptance_radius_m,
+                     param4=nan, x=x, y=y, z=z)
+        for x, y, z in zip(lat_e7, lon_e7, rel_alt_m, strict=True)
     )
     if end == "land":
         last = points[-1]
         land_m = maps.ground_at(obstacle_map, last[0], last[1]) - home_ground_m
-        items.append(item(relative, mav.MAV_CMD_NAV_LAND, p4=nan,
-                          x=lat_e7[-1], y=lon_e7[-1], z=land_m))
+        items.append(mission_item(mav.MAV_CMD_NAV_LAND, frame=relative, param4=nan,
+                                  x=lat_e7[-1], y=lon_e7[-1], z=land_m))
     elif end == "loiter":
-        items.append(item(relative, mav.MAV_CMD_NAV_LOITER_UNLIM,
-                          p4=nan if flavour == "px4" else 0.0,
-                          x=lat_e7[-1], y=lon_e7[-1], z=rel_alt_m[-1]))
+        items.append(mission_item(mav.MAV_CMD_NAV_LOITER_UNLIM, frame=relative,
+                                  param4=nan if flavour == "px4" else 0.0,
+                                  x=lat_e7[-1], y=lon_e7[-1], z=rel_alt_m[-1]))
     else:
-        items.append(item(no_position, mav.MAV_CMD_NAV_RETURN_TO_LAUNCH))
+        items.append(mission_item(mav.MAV_CMD_NAV_RETURN_TO_LAUNCH, frame=no_position))
     if len(items) > max_items:
         raise MissionError(
             f"the mission needs {len(items)} items, more than the limit of {max_items} (max_items)."

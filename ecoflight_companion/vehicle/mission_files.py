@@ -21,6 +21,11 @@ expect: for ArduPilot it is the mission's item 0, for PX4 it is home only
 is for, so `read_waypoints` is told (``flavour``). Readers that take every
 line as an item (mavwp, MAVSDK's importer) see home first; MAVSDK's importer,
 talking to an ArduPilot, adds one more home item of its own in front.
+
+One module for both formats: they share the rules for numbers and coordinates
+(shortest float32 text, degrees in the global frames only), and
+`write_mission_file` / `read_mission_file` pick one by the file's extension.
+Fresh names for the files: `mission_paths`.
 """
 
 from __future__ import annotations
@@ -29,7 +34,6 @@ import json
 import math
 import os
 from collections.abc import Sequence
-from datetime import datetime
 from pathlib import Path
 
 import numpy as np
@@ -37,14 +41,17 @@ import numpy as np
 from ecoflight_companion.errors import MissionError
 from ecoflight_companion.vehicle.mission import (
     FLAVOURS,
-    GLOBAL_FRAMES,
     Mission,
-    MissionItem,
     check_choice,
     home_item,
-    mav,
     resequence,
     summarize,
+)
+from ecoflight_companion.vehicle.mission_item import (
+    GLOBAL_FRAMES,
+    MissionItem,
+    mav,
+    mission_item,
     to_dege7,
 )
 
@@ -67,14 +74,14 @@ _HOME_FRAMES = (mav.MAV_FRAME_GLOBAL, mav.MAV_FRAME_GLOBAL_INT)
 _ALTITUDE_TOLERANCE_M = 0.01
 
 
-def _short(value: float) -> str:
+def _float32_text(value: float) -> str:
     """The shortest decimal text that reads back as the same float32 ("12.3", "nan")."""
     return np.format_float_positional(np.float32(value), unique=True, trim="0")
 
 
 def _json_float(value: float) -> float | None:
     """A float32 value as the short float JSON shows (12.3, not 12.300000190734863); NaN -> null."""
-    return None if math.isnan(value) else float(_short(value))
+    return None if math.isnan(value) else float(_float32_text(value))
 
 
 def _coordinate(item: MissionItem, value: int) -> float:
@@ -87,7 +94,7 @@ def _from_coordinate(frame: int, value: float) -> int:
     return to_dege7(value) if frame in GLOBAL_FRAMES else int(round(value))
 
 
-def _mission(
+def _mission_from_items(
     flavour: str, home: tuple[float, float, float], items: Sequence[MissionItem]
 ) -> Mission:
     """A Mission read from a file: items renumbered, summary from the items alone."""
@@ -192,7 +199,7 @@ def _is_int(value: object) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
-class _Plan:
+class _PlanReader:
     """Reads keys of a parsed .plan, refusing with the JSON key at fault."""
 
     def __init__(self, source: str) -> None:
@@ -228,7 +235,7 @@ def parse_plan(text: str, source: str = "plan") -> Mission:
         raise MissionError(
             f"{source} is not JSON: {error.msg} at line {error.lineno}, column {error.colno}."
         ) from None
-    plan = _Plan(source)
+    plan = _PlanReader(source)
     if not isinstance(root, dict):
         raise plan.fail("(top level)", root, "an object")
     plan.get(root, "fileType", "", lambda v: v == "Plan", '"Plan"')
@@ -272,12 +279,13 @@ def parse_plan(text: str, source: str = "plan") -> Mission:
         altitude = entry.get("Altitude")
         if _is_number(altitude) and not abs(altitude - z) <= _ALTITUDE_TOLERANCE_M:
             raise plan.fail(f"{where}.Altitude", altitude, f"the altitude in params[6] ({z:g})")
-        items.append(MissionItem(
-            0, frame, command, 0, int(autocontinue), p1, p2, p3, p4,
-            _from_coordinate(frame, x if math.isfinite(x) else 0.0),
-            _from_coordinate(frame, y if math.isfinite(y) else 0.0), z,
+        items.append(mission_item(
+            command, frame=frame, autocontinue=int(autocontinue),
+            param1=p1, param2=p2, param3=p3, param4=p4,
+            x=_from_coordinate(frame, x if math.isfinite(x) else 0.0),
+            y=_from_coordinate(frame, y if math.isfinite(y) else 0.0), z=z,
         ))
-    return _mission(flavour, home, items)
+    return _mission_from_items(flavour, home, items)
 
 
 def read_plan(path: str | os.PathLike) -> Mission:
@@ -300,7 +308,7 @@ def _wpl_line(index: int, item: MissionItem) -> str:
 
     def number(value: float) -> str:
         # "NaN" is what .NET (Mission Planner), strtod, Qt and Python all read.
-        return "NaN" if math.isnan(value) else _short(value)
+        return "NaN" if math.isnan(value) else _float32_text(value)
 
     fields = (
         str(index), "1" if index == 0 else "0", str(item.frame), str(item.command),
@@ -336,7 +344,7 @@ _WPL_FIELDS = (
 )
 
 
-def _wpl_row(text: str, line_number: int, source: str) -> list:
+def _wpl_fields(text: str, line_number: int, source: str) -> list:
     parts = text.split()
     if len(parts) != len(_WPL_FIELDS):
         raise MissionError(
@@ -344,7 +352,7 @@ def _wpl_row(text: str, line_number: int, source: str) -> list:
             "(index current frame command param1..4 latitude longitude altitude autocontinue)."
         )
     values = []
-    for part, (name, kind) in zip(parts, _WPL_FIELDS):
+    for part, (name, kind) in zip(parts, _WPL_FIELDS, strict=True):
         try:
             values.append(kind(part))
         except ValueError:
@@ -384,7 +392,7 @@ def parse_waypoints(text: str, source: str = "waypoints", *, flavour: str = "ard
         stripped = line.strip()
         if not stripped or stripped.startswith("#"):
             continue
-        index, _current, frame, command, p1, p2, p3, p4, lat, lon, alt, auto = _wpl_row(
+        index, _current, frame, command, p1, p2, p3, p4, lat, lon, alt, auto = _wpl_fields(
             stripped, line_number, source
         )
         if index != len(rows):
@@ -402,9 +410,10 @@ def parse_waypoints(text: str, source: str = "waypoints", *, flavour: str = "ard
                 f"the home position (command {mav.MAV_CMD_NAV_WAYPOINT} in frame "
                 f"{mav.MAV_FRAME_GLOBAL})."
             )
-        item = MissionItem(
-            index, frame, command, 0, auto, p1, p2, p3, p4,
-            _from_coordinate(frame, lat), _from_coordinate(frame, lon), alt,
+        item = mission_item(
+            command, frame=frame, seq=index, autocontinue=auto,
+            param1=p1, param2=p2, param3=p3, param4=p4,
+            x=_from_coordinate(frame, lat), y=_from_coordinate(frame, lon), z=alt,
         )
         rows.append((line_number, item))
     if len(rows) < 2:
@@ -412,7 +421,7 @@ def parse_waypoints(text: str, source: str = "waypoints", *, flavour: str = "ard
     home_row = rows[0][1]
     home = (home_row.x / 1e7, home_row.y / 1e7, home_row.z)
     items = [item for _, item in (rows if flavour == "ardupilot" else rows[1:])]
-    return _mission(flavour, home, items)
+    return _mission_from_items(flavour, home, items)
 
 
 def read_waypoints(path: str | os.PathLike, *, flavour: str = "ardupilot") -> Mission:
@@ -429,7 +438,8 @@ def read_waypoints(path: str | os.PathLike, *, flavour: str = "ardupilot") -> Mi
 # --------------------------------------------------------------------------- by extension
 
 
-def _extension(path: str | os.PathLike) -> str:
+def mission_file_extension(path: str | os.PathLike) -> str:
+    """".plan" or ".waypoints": the extension of `path` (any case); MissionError if neither."""
     extension = Path(path).suffix.lower()
     if extension not in EXTENSIONS:
         raise MissionError(
@@ -464,10 +474,12 @@ def write_mission_file(
     -------
     ::
 
-        path = default_mission_path("missions", "city.npz", goal_m, datetime.now())
+        path = mission_paths.default_mission_path("missions", "city.npz", goal_m,
+                                                  datetime.now())
         write_mission_file(mission, path)
     """
-    text = plan_text(mission) if _extension(path) == ".plan" else waypoints_text(mission)
+    is_plan = mission_file_extension(path) == ".plan"
+    text = plan_text(mission) if is_plan else waypoints_text(mission)
     return _write_text(path, text, overwrite=overwrite)
 
 
@@ -479,122 +491,6 @@ def read_mission_file(path: str | os.PathLike, *, flavour: str = "ardupilot") ->
     MissionError
         Another extension, or the file is missing or malformed.
     """
-    if _extension(path) == ".plan":
+    if mission_file_extension(path) == ".plan":
         return read_plan(path)
     return read_waypoints(path, flavour=flavour)
-
-
-def goal_text(goal_m: Sequence[float]) -> str:
-    """The goal as file names carry it: every coordinate in its shortest exact decimal
-    form, joined by "_" (``(574.5, 574.55, 30)`` -> ``574.5_574.55_30``)."""
-    return "_".join(np.format_float_positional(float(v), trim="-") for v in goal_m)
-
-
-def _default_stem(map_path: str | os.PathLike, goal_m: Sequence[float], now: datetime) -> str:
-    return f"{Path(map_path).stem}_goal_{goal_text(goal_m)}_{now.strftime('%Y%m%dT%H%M%S')}"
-
-
-def _candidates(directory: str | os.PathLike, stem: str, extension: str,
-                companions: Sequence[str]):
-    """(path, its companions) for stem, stem-2, stem-3, ...; the first whose files are free."""
-    number = 1
-    while True:
-        name = stem if number == 1 else f"{stem}-{number}"
-        candidate = Path(directory) / f"{name}{extension}"
-        siblings = [Path(directory) / f"{name}{suffix}" for suffix in companions]
-        if not candidate.exists() and not any(p.exists() for p in siblings):
-            yield candidate
-        number += 1
-
-
-def default_mission_path(
-    directory: str | os.PathLike,
-    map_path: str | os.PathLike,
-    goal_m: Sequence[float],
-    now: datetime,
-    *,
-    extension: str = ".plan",
-    companions: Sequence[str] = (),
-) -> Path:
-    """A fresh file name for a mission: map name, goal and time, never an existing file.
-
-    ``missions/city_goal_120_80.25_30_20261213T044500.plan``; if that exists,
-    ``..._20261213T044500-2.plan``, ``-3`` and so on.
-
-    Parameters
-    ----------
-    directory : path
-        Where the file will go.
-    map_path : path
-        The map the mission was planned on (its stem names the mission).
-    goal_m : (x, y, z)
-        The goal in the map's ENU metres, every digit kept (`goal_text`).
-    now : datetime
-        The time to stamp (local or UTC, as the caller likes).
-    extension : ".plan" or ".waypoints"
-    companions : suffixes
-        Files written beside it under the same stem (``(".waypoints",
-        ".backup.plan")``): the name is fresh only if none of them exists either.
-
-    Returns
-    -------
-    Path
-
-    Raises
-    ------
-    MissionError
-        If the extension is neither.
-    """
-    _extension(f"x{extension}")
-    return next(_candidates(directory, _default_stem(map_path, goal_m, now), extension,
-                            companions))
-
-
-def reserve_mission_path(
-    directory: str | os.PathLike,
-    map_path: str | os.PathLike,
-    goal_m: Sequence[float],
-    now: datetime,
-    *,
-    extension: str = ".plan",
-    companions: Sequence[str] = (),
-) -> Path:
-    """`default_mission_path`, and the file created (empty) so that no other run takes it.
-
-    Creating it exclusively is what makes the name fresh: two programs that pick
-    the same name at the same second get two names, never one file. The caller
-    then writes the mission over the empty file.
-
-    Raises
-    ------
-    MissionError
-        The extension is neither, or the directory or file cannot be created.
-    """
-    _extension(f"x{extension}")
-    try:
-        Path(directory).mkdir(parents=True, exist_ok=True)
-        for candidate in _candidates(directory, _default_stem(map_path, goal_m, now), extension,
-                                     companions):
-            try:
-                with open(candidate, "x"):
-                    return candidate
-            except FileExistsError:
-                continue  # taken since it was looked at: the next number
-    except OSError as error:
-        raise MissionError(
-            f"cannot create a mission file in {directory}: {error.strerror}."
-        ) from None
-    raise AssertionError("unreachable")  # pragma: no cover
-
-
-def mission_file_names(path: str | os.PathLike) -> tuple[Path, Path, Path]:
-    """The .plan, .waypoints and backup .plan that share the name of `path`.
-
-    `path` ends in .plan or .waypoints; everything before that extension is
-    kept, dots included: ``route_v1.2.plan`` -> ``route_v1.2.plan``,
-    ``route_v1.2.waypoints``, ``route_v1.2.backup.plan``.
-    """
-    path = Path(path)
-    stem = path.name[: -len(path.suffix)] if path.suffix else path.name
-    return (path.with_name(f"{stem}.plan"), path.with_name(f"{stem}.waypoints"),
-            path.with_name(f"{stem}.backup.plan"))

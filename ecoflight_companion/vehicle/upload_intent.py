@@ -6,7 +6,7 @@ new mission (verified) or its previous one (put back). An upload cut short
 by anything (Ctrl-C, SIGTERM, kill -9, a crash, a link that died mid-way)
 leaves the record behind, and the next start of either program compares it
 with what the vehicle holds and puts a known mission back
-(`pipeline.repair_interrupted`).
+(`restore.repair_interrupted`).
 
 Why: ArduPilot writes mission items as they arrive, so a transfer stopped
 half-way leaves a mix of the old and the new mission on the vehicle (PX4
@@ -32,9 +32,9 @@ from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
-from ecoflight_companion.service.state import items_to_json, write_json_atomic
+from ecoflight_companion.atomic_file import write_json_atomic
 from ecoflight_companion.errors import InputError
-from ecoflight_companion.vehicle.mission import MISSION_ITEM_FIELDS, MissionItem
+from ecoflight_companion.vehicle.mission_item import MISSION_ITEM_FIELDS, MissionItem, items_to_json
 
 SUFFIX = ".intent.json"
 

@@ -184,13 +184,13 @@ def test_the_mock_flies_a_mission_as_long_as_arducopter_sitl_does(sitl, tmp_path
     from autopilots import home_of
     from test_clearance import columns, enu_track, track_distances
 
-    from ecoflight_companion.service import pipeline
+    from ecoflight_companion.service import upload_flow, upload_request
     from sitl_mock import MockAutopilot, free_udp_port
 
     vehicle = sitl("ardupilot")
     # In this process, to keep the track: the one ecoflight-upload flow, sampled finely.
     (tmp_path / "sitl").mkdir()
-    result = pipeline.run(pipeline.UploadRequest(
+    result = upload_flow.run(upload_request.UploadRequest(
         map_path=CITY, goal_m=GOAL_M, url=vehicle.url, profile_path=PROFILES["ardupilot"],
         out=tmp_path / "sitl" / "flight.plan", start_mission=True, timeout_s=60.0,
         track_sample_s=0.05))
