@@ -30,7 +30,9 @@ simplification, baselines not included) is timed apart. The variants:
   `problem.lattice_search`).
 
 Expansions per second are given by wall time and by the process's CPU time
-(the fairer figure on a shared machine). The one-off numba compile is
+(the fairer figure on a shared machine); the plan's CPU time beside its wall time shows
+how much of it ran on a second core (EcoFlight's two first searches run on two threads).
+The one-off numba compile is
 measured in a process with an empty cache. Quote medians.
 """
 
@@ -261,9 +263,10 @@ def run_case(case, repeats: int, variant: str, baseline: str | None) -> dict | N
              model)
     if variant == "ref":
         reference_search(occ, (0, 0, nz - 1), (1, 1, nz - 1), table)
-    searches, plans, same = [], [], True
+    searches, plans, plan_cpu, same = [], [], [], True
     wanted = len(pairs) if isinstance(case, str) else repeats
-    plan_count = 2 if isinstance(case, str) else max(1, repeats // 2)  # real maps: each route
+    # real maps: every route, each repeat (the median is over both routes' plans)
+    plan_count = len(pairs) if isinstance(case, str) else max(1, repeats // 2)
     for start, goal in pairs:
         t0, c0 = time.perf_counter(), time.process_time()
         if variant == "ref":
@@ -280,9 +283,10 @@ def run_case(case, repeats: int, variant: str, baseline: str | None) -> dict | N
             same = bool(np.array_equal(again.cells, result.cells)) and again.cost == cost
         searches.append((seconds, cpu, int(expansions), float(cost)))
         if variant != "ref" and len(plans) < plan_count:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             plan(city, maps.cell_to_enu(city, *start), maps.cell_to_enu(city, *goal), model)
             plans.append(time.perf_counter() - t0)
+            plan_cpu.append(time.process_time() - c0)
         if len(searches) == wanted:
             break
     return {
@@ -296,6 +300,7 @@ def run_case(case, repeats: int, variant: str, baseline: str | None) -> dict | N
         "median_mexp_per_s": statistics.median(e / s / 1e6 for s, _, e, _ in searches),
         "median_mexp_per_cpu_s": statistics.median(e / c / 1e6 for _, c, e, _ in searches),
         "median_plan_auto_s": statistics.median(plans) if plans else float("nan"),
+        "median_plan_auto_cpu_s": statistics.median(plan_cpu) if plan_cpu else float("nan"),
         "same_path_twice": same,
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
     }
@@ -436,7 +441,7 @@ def main() -> None:
             print(f"{name:<26}{seconds:8.2f}")
     variants = (["old"] if args.baseline else []) + ["new"] + ([] if args.no_reference else ["ref"])
     print(f"{'city':<36}{'variant':>8}{'n':>3}{'search s':>10}{'expansions':>12}{'M exp/s':>9}"
-          f"{'(CPU)':>7}{'plan auto s':>12}{'peak RSS MB':>12}{'cost vs ref':>12}"
+          f"{'(CPU)':>7}{'plan auto s':>12}{'(CPU)':>7}{'peak RSS MB':>12}{'cost vs ref':>12}"
           f"{'exp/ref max':>12}{'repeat':>7}")
     records = []
     cases = CASES[:3] if args.quick else CASES
@@ -463,8 +468,9 @@ def main() -> None:
         for variant, r in rows.items():
             records.append(r)
             if ref and ref["searches"] == r["searches"]:
-                gap = max(abs(c - rc) / rc for c, rc in zip(r["costs"], ref["costs"]))
-                ratio = max(e / re for e, re in zip(r["expansions"], ref["expansions"]))
+                gap = max(abs(c - rc) / rc for c, rc in zip(r["costs"], ref["costs"], strict=True))
+                ratio = max(e / re for e, re in
+                            zip(r["expansions"], ref["expansions"], strict=True))
                 vs_ref, exp_ref = f"{gap:12.1e}", f"{ratio:12.3f}"
             else:
                 vs_ref = exp_ref = f"{'-':>12}"
@@ -472,6 +478,7 @@ def main() -> None:
             print(f"{r['city']:<36.36}{variant:>8}{r['searches']:>3}{r['median_search_s']:>10.3f}"
                   f"{r['median_expansions']:>12.0f}{r['median_mexp_per_s']:>9.2f}"
                   f"{r['median_mexp_per_cpu_s']:>7.2f}{r['median_plan_auto_s']:>12.2f}"
+                  f"{r['median_plan_auto_cpu_s']:>7.2f}"
                   f"{r['peak_rss_mb']:>12.0f}{vs_ref}{exp_ref}{repeat:>7}", flush=True)
     if not (args.quick or args.no_replan):
         print(f"\nreplan after {REPLAN_AFTER_M:g} m along the flight (plans: medians of "

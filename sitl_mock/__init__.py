@@ -33,20 +33,22 @@ and a real SITL.
 How closely it follows the real autopilots, and what was checked on which
 (ArduCopter V4.7.0-dev SITL and PX4 v1.17.0-alpha1 SIH SITL, ../shared):
 
-- flavours.py: start-up and arming (EKF ready after ~41 s / ~4.5 s, the
-  pre-arm bit, refusal results and texts), mode changes, MISSION_ITEM_REACHED
-  and MISSION_CURRENT habits, the end of a mission, a mission replaced in
-  flight, MISSION_SET_CURRENT and DO_SET_MISSION_CURRENT.
+- flavours.py (acted on by readiness.py, commands.py, modes.py and reports.py):
+  start-up and arming (EKF ready after ~41 s / ~4.5 s, the pre-arm bit,
+  refusal results and texts), mode changes, MISSION_ITEM_REACHED and
+  MISSION_CURRENT habits, the end of a mission, a mission replaced in flight,
+  MISSION_SET_CURRENT and DO_SET_MISSION_CURRENT.
 - params.py: parameter protocol, defaults, units, types and encodings.
 - rules.py: how each flies: cruise caps, climb, descent and landing rates,
   accelerations, corner speeds, land detection, auto-disarm.
 - power.py: the airframes and their power (ArduPilot SITL's quad against its
   real battery readings).
 - telemetry.py: what the streamed messages carry.
-- missions.py: the mission protocol (ArduPilot stores and echoes items the way
-  AP_Mission does: frames 5/6/11 come back as 0/3/10, params it does not store
-  come back 0, the rest rounded to float32, z to the centimetre, ``current``
-  only on the item being flown; ArduPilot streams only what a link asks for).
+- missions.py and mission_upload.py: the mission protocol's download and
+  upload sides (ArduPilot stores and echoes items the way AP_Mission does:
+  frames 5/6/11 come back as 0/3/10, params it does not store come back 0,
+  the rest rounded to float32, z to the centimetre, ``current`` only on the
+  item being flown; ArduPilot streams only what a link asks for).
 """
 
 import socket
@@ -54,7 +56,7 @@ import socket
 from sitl_mock.autopilot import DEFAULT_HOME, MockAutopilot, Snapshot
 from sitl_mock.cli import MockInputError
 from sitl_mock.faults import Faults, LinkStats
-from sitl_mock.missions import Item
+from sitl_mock.plans import Item
 from sitl_mock.power import ARDUCOPTER_SITL_QUAD, IRIS_QUAD, Airframe
 
 

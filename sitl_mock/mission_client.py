@@ -26,7 +26,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_mock.cli import MockInputError
 from sitl_mock.flavours import NAV_COMMANDS
-from sitl_mock.missions import Item
+from sitl_mock.plans import Item
 
 _MISSION = mavlink.MAV_MISSION_TYPE_MISSION
 

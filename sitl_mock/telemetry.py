@@ -13,12 +13,14 @@ its EKF_STATUS_REPORT (ardupilotmega dialect) says when GPS is in use.
 """
 
 import math
+from collections.abc import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_mock.flavours import MANUAL, Flavour
-from sitl_mock.vehicle import AIRBORNE, GROUND, LANDING, TAKING_OFF, TOUCHDOWN, Vehicle
+from sitl_mock.flight import AIRBORNE, GROUND, LANDING, TAKING_OFF, TOUCHDOWN
+from sitl_mock.vehicle import Vehicle
 
 # Stream name -> default interval (s) where the autopilot streams unasked (PX4's
 # "normal" UDP profile, slowed where tests need nothing faster).
@@ -135,7 +137,7 @@ class Telemetry:
         ardupilot = self.flavour.name == "ardupilot"
         lat, lon, alt = v.geodetic
         home_lat, home_lon, home_alt = v.home
-        vel = v.velocity_mps
+        vel = v.flight.velocity_mps
         if name == "HEARTBEAT":
             if ardupilot:  # ArduCopter: STABILIZE shows no GUIDED flag
                 base = 81 if v.mode == MANUAL else 89
@@ -162,11 +164,11 @@ class Telemetry:
             if not self.has_position:
                 health &= ~GPS_BIT
             return self.mav.sys_status_encode(present, enabled, health, 200,
-                                              int(round(v.voltage_v * 1000)),
+                                              int(round(v.battery.voltage_v * 1000)),
                                               int(round(v.current_a * 100)), self.battery_pct,
                                               0, 0, 0, 0, 0, 0)
         if name == "BATTERY_STATUS":
-            volts = [int(round(v.voltage_v * 1000))] + [65535] * 9
+            volts = [int(round(v.battery.voltage_v * 1000))] + [65535] * 9
             function, chemistry = (mavlink.MAV_BATTERY_FUNCTION_UNKNOWN,
                                    mavlink.MAV_BATTERY_TYPE_UNKNOWN) if ardupilot else \
                 (mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO)
@@ -176,7 +178,7 @@ class Telemetry:
                       mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL)
             return self.mav.battery_status_encode(
                 0, function, chemistry, 32767, volts, int(round(v.current_a * 100)),
-                int(v.consumed_mah), int(v.energy_used_j / 100.0), pct, 0, charge)
+                int(v.battery.consumed_mah), int(v.energy_used_j / 100.0), pct, 0, charge)
         if name == "GPS_RAW_INT":
             fix = mavlink.GPS_FIX_TYPE_3D_FIX if self.has_position else mavlink.GPS_FIX_TYPE_NO_FIX
             speed = math.hypot(vel[0], vel[1])
@@ -189,13 +191,14 @@ class Telemetry:
         if name == "GLOBAL_POSITION_INT":
             if not self.has_position:  # ArduPilot: zeros until the EKF has a position
                 return self.mav.global_position_int_encode(boot_ms, 0, 0, 0, 0, 0, 0, 0, 0)
-            hdg = int(math.degrees(v.yaw_rad) % 360 * 100)
+            hdg = int(math.degrees(v.flight.yaw_rad) % 360 * 100)
             return self.mav.global_position_int_encode(
                 boot_ms, degE7(lat), degE7(lon), int(round(alt * 1000)),
                 int(round((alt - home_alt) * 1000)),
                 int(vel[1] * 100), int(vel[0] * 100), int(-vel[2] * 100), hdg)
         if name == "ATTITUDE":
-            return self.mav.attitude_encode(boot_ms, 0.0, 0.0, _wrap_pi(v.yaw_rad), 0.0, 0.0, 0.0)
+            return self.mav.attitude_encode(boot_ms, 0.0, 0.0, _wrap_pi(v.flight.yaw_rad),
+                                            0.0, 0.0, 0.0)
         if name == "EXTENDED_SYS_STATE":
             return self.mav.extended_sys_state_encode(self.flavour.vtol_state, self.landed_state)
         if name == "HOME_POSITION":
@@ -219,17 +222,63 @@ class Telemetry:
     @property
     def battery_pct(self) -> int:
         """Remaining charge as MAVLink reports it, whole percent."""
-        return int(round(self.vehicle.battery_remaining * 100))
+        return int(round(self.vehicle.battery.remaining * 100))
 
     @property
     def landed_state(self) -> int:
         """MAV_LANDED_STATE for the vehicle's phase."""
-        return _LANDED_STATE[self.vehicle.phase]
+        return _LANDED_STATE[self.vehicle.flight.phase]
+
+
+class Streams:
+    """Which messages are streamed, at what wall-clock interval, and sending those due.
+
+    Parameters
+    ----------
+    telemetry : Telemetry
+        Encodes each message (and says whether it is sent at all now).
+    send : callable(message)
+        Sends one encoded message.
+
+    PX4 streams its default set unasked; ArduPilot only HEARTBEAT until a link asks
+    (SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM).
+    """
+
+    def __init__(self, telemetry: Telemetry,
+                 send: Callable[[mavlink.MAVLink_message], None]) -> None:
+        self.telemetry = telemetry
+        self.send = send
+        self.intervals_s = {k: v for k, v in DEFAULT_INTERVALS_S.items()
+                            if k not in ARDUPILOT_ONLY} if telemetry.flavour.streams_by_default \
+            else {"HEARTBEAT": DEFAULT_INTERVALS_S["HEARTBEAT"]}
+        self._last_sent: dict[str, float] = {}
+
+    def set_interval(self, name: str, interval_s: float | None) -> None:
+        """Stream `name` every interval_s seconds (None: stop it)."""
+        if interval_s is None:
+            self.intervals_s.pop(name, None)
+        else:
+            self.intervals_s[name] = interval_s
+
+    def request_data_stream(self, msg: mavlink.MAVLink_message) -> None:
+        """REQUEST_DATA_STREAM: start or stop one of ArduPilot's stream groups."""
+        for name in DATA_STREAMS.get(msg.req_stream_id, ()):
+            self.set_interval(name, 1.0 / msg.req_message_rate
+                              if msg.start_stop and msg.req_message_rate > 0 else None)
+
+    def tick(self, now_s: float) -> None:
+        """Send every message whose interval has gone by (wall-clock seconds)."""
+        for name, interval in self.intervals_s.items():
+            if not self.telemetry.available(name):
+                continue
+            if now_s - self._last_sent.get(name, -math.inf) >= interval:
+                self._last_sent[name] = now_s
+                self.send(self.telemetry.encode(name, now_s))
 
 
 def _wrap_pi(angle: float) -> float:
     return (angle + math.pi) % (2 * math.pi) - math.pi
 
 
-__all__ = ["Telemetry", "DEFAULT_INTERVALS_S", "MESSAGE_IDS", "STREAM_NAMES", "DATA_STREAMS",
-           "degE7"]
+__all__ = ["Telemetry", "Streams", "DEFAULT_INTERVALS_S", "MESSAGE_IDS", "STREAM_NAMES",
+           "DATA_STREAMS", "degE7"]

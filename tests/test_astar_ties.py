@@ -116,7 +116,7 @@ def integer_heuristic(int_table):
         o = 4 * (d[0] < 0) + 2 * (d[1] < 0) + (d[2] < 0)
         best = max(0, max(d[0] * y[0] + d[1] * y[1] + d[2] * y[2] for y in rows[o]))
         e = ((d[0] % q) * q + d[1] % q) * q + d[2] % q
-        for y, c in zip(w, corr):
+        for y, c in zip(w, corr, strict=True):
             best = max(best, d[0] * y[0] + d[1] * y[1] + d[2] * y[2] + c[e])
         return best
 
@@ -221,8 +221,8 @@ def test_no_more_expansions_than_a_star_with_ties_towards_larger_g():
         key = LargerG(table, start, goal)
         cells, expansions = heapq_astar(occ, start, goal, table, key)
         assert core.expansions <= expansions
-        reference = float(table[cells[:-1, 2] if table.shape[0] > 1 else 0,
-                                [_move(a, b) for a, b in zip(cells[:-1], cells[1:])]].sum())
+        steps = [_move(a, b) for a, b in zip(cells[:-1], cells[1:], strict=True)]
+        reference = float(table[cells[:-1, 2] if table.shape[0] > 1 else 0, steps].sum())
         assert core.cost <= reference * (1 + 1e-9)
 
 

@@ -339,7 +339,7 @@ def test_random_cities_every_leg_and_corner_cut_keeps_the_margin(res, vres, marg
                 back = np.column_stack(maps.enu_to_cell(city, *result.waypoints_m.T))
                 assert np.allclose(np.column_stack(maps.cell_to_enu(city, *back.T)),
                                    result.waypoints_m)  # still voxel centres
-                for a, b in zip(back[:-1], back[1:]):
+                for a, b in zip(back[:-1], back[1:], strict=False):
                     assert segment_is_clear(occ, a, b)  # and the voxel rule still holds
 
 
@@ -476,7 +476,7 @@ def track_distances(track_m, boxes, margin, clearance):
     part lower than its top + clearance, least height over a top within the margin)."""
     track = np.asarray(track_m, float)
     tall = boxes[boxes[:, 4] > 0]
-    pairs = [(a, b) for a, b in zip(track[:-1], track[1:])]
+    pairs = [(a, b) for a, b in zip(track[:-1], track[1:], strict=False)]
     return (min(least_gap(a, b, tall, margin, clearance) for a, b in pairs),
             min(least_height_over_roofs(a, b, tall, margin) for a, b in pairs))
 
@@ -486,7 +486,7 @@ def enu_track(city, rows, home_alt_rel_ground_m=0.0):
     (not the product's conversion), z = the ground under home + alt_rel."""
     import pymap3d
 
-    lat, lon, rel = (np.asarray(v, float) for v in zip(*rows))
+    lat, lon, rel = (np.asarray(v, float) for v in zip(*rows, strict=False))
     x, y, _ = pymap3d.geodetic2enu(lat, lon, city.origin[2], *city.origin)
     return np.column_stack([x, y, home_alt_rel_ground_m + rel])
 

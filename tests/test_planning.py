@@ -164,11 +164,11 @@ def assert_legal(result, occ, city):
     steps = np.abs(np.diff(cells, axis=0))
     assert steps.max() <= 1 and np.all(steps.sum(axis=1) > 0)
     assert np.all(occ.is_free(cells[:, 0], cells[:, 1], cells[:, 2]))
-    for a, b in zip(cells[:-1], cells[1:]):
+    for a, b in zip(cells[:-1], cells[1:], strict=True):
         assert segment_is_clear(occ, a, b)
     back = np.column_stack(maps.enu_to_cell(city, *result.waypoints_m.T))
     assert np.array_equal(back[0], cells[0]) and np.array_equal(back[-1], cells[-1])
-    for a, b in zip(back[:-1], back[1:]):
+    for a, b in zip(back[:-1], back[1:], strict=True):
         assert segment_is_clear(occ, a, b)
     # and by distance (issue 15; tests/test_clearance.py judges it independently)
     rule = keepout(city, result.clearance_m, result.margin_m)
@@ -376,3 +376,67 @@ def test_leg_table_prices_a_climb_as_spread_over_a_leg():
     assert legs[level] < legs[climb] < lattice[climb]
     weight_j = MODELS["rotorcraft"].profile.weight_n * city.vertical_resolution
     assert legs[climb] - legs[level] >= 0.5 * weight_j  # at least most of the work against g
+
+
+# ----------------------------------------------------------------- concurrent searches
+
+
+def test_searches_on_threads_equal_searches_one_after_the_other():
+    import functools
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ecoflight_companion.planning import astar
+    from ecoflight_companion.planning.candidates import flown_legs_route, leg_table
+    from ecoflight_companion.planning.ecoflight import _first_searches
+
+    # the kernels release the GIL, or threads would only take turns
+    assert all(f.targetoptions.get("nogil") for f in
+               (astar._search_box, astar._trace_back, astar._path_cost))
+    city = open_sky(maps.random_city(40, 36, 14, 0.45, seed=11))
+    occ = maps.occupancy(city)
+    start, goal = low_point(city, occ, 0, 6, 0, 6), low_point(city, occ, 34, 40, 30, 36)
+    for wind in (None, (3.0, -2.0)):
+        problem = make_problem(city, start, goal, MODELS["rotorcraft"], wind=wind)
+        tables = [problem.energy_table(s) for s in (7.0, 9.5, 12.0)] + [leg_table(problem, 9.5)]
+        alone = [lattice_search(problem.occ, problem.start_cell, problem.goal_cell, t)
+                 for t in tables]
+        with ThreadPoolExecutor(max_workers=4) as pool:
+            together = list(pool.map(functools.partial(
+                lattice_search, problem.occ, problem.start_cell, problem.goal_cell), tables))
+        for a, b in zip(alone, together, strict=True):
+            assert np.array_equal(a.cells, b.cells) and a.cost == b.cost
+            assert a.expansions == b.expansions
+        search, pending = _first_searches(problem, 9.5)
+        legs, own = pending.result(), problem.full_search(problem.energy_table(9.5))
+        sequential = flown_legs_route(problem, 9.5)
+        assert np.array_equal(search.cells, own.cells) and search.cost == own.cost
+        assert np.array_equal(legs.cells, sequential.cells) and legs.cost == sequential.cost
+        assert legs.expansions == sequential.expansions
+        # and a whole plan twice gives the same flight
+        first, again = (plan(city, start, goal, MODELS["rotorcraft"], wind=wind)
+                        for _ in range(2))
+        assert np.array_equal(first.waypoints_m, again.waypoints_m)
+        assert first.energy_j == again.energy_j and first.expansions == again.expansions
+
+
+def test_a_kept_flown_legs_route_is_certified_near_least_at_the_new_speed():
+    from ecoflight_companion.planning.candidates import flown_legs_route, leg_table, legs_route_at
+
+    kept = searched = 0
+    for city, occ, start, goal, model, wind, speed, _table, _expected in small_cases(12, seed=9):
+        problem = make_problem(city, centre(city, start), centre(city, goal), model,
+                               clearance_m=1.0, margin_m=0.0, wind=wind)
+        first = flown_legs_route(problem, speed)
+        for other in (speed + 0.05, speed + 0.5):
+            route, spent = legs_route_at(problem, other, first)
+            least = reference_cost(occ, leg_table(problem, other), start, goal)
+            if spent == 0:  # kept: within the tolerance of the least at `other`
+                assert route is first
+                assert path_cost(route.cells, leg_table(problem, other)) <= (
+                    least * (1 + GAP_TOLERANCE) * (1 + 1e-12))
+                kept += 1
+            else:  # searched again: the least itself
+                assert route.cost == pytest.approx(least, rel=1e-9)
+                searched += 1
+        assert legs_route_at(problem, speed, first) == (first, 0)
+    assert kept >= 1 and searched >= 1

@@ -6,19 +6,28 @@ the start to the goal and costs what an independent Dijkstra says, with and
 without wind; on the bundled city a replan 50 m along the route and one off
 it cost what a fresh A* costs, with far fewer expansions; `plan` with
 `keep_searches` gives the lattice costs of a fresh plan and keeps its trees
-within the budget.
+within the budget. Reused flights (`reuse`): replans 50 m along the flight
+rebuild only the head of the kept one, their lattice paths cost what a fresh
+search finds, every rule holds by the independent judge of test_clearance, the
+flown energy is within ENERGY_RTOL of a fresh plan's; a path that does not join
+gets its flight made whole; a widened plan is not reused; a kept flight goes
+with its occupancy.
 """
+
+import dataclasses
 
 import numpy as np
 import pytest
 
 from ecoflight_companion import energy, maps, planning
 from ecoflight_companion.planning.lattice import MOVES
-from ecoflight_companion.planning import replan
+from ecoflight_companion.planning import replan, reuse
 from ecoflight_companion.planning.astar import integer_costs, lattice_search
-from ecoflight_companion.planning.problem import make_problem
+from ecoflight_companion.planning.corners import is_collinear
+from ecoflight_companion.planning.problem import make_problem, path_cost
 from ecoflight_companion.planning.replan import GoalTree, reversed_costs
 from ecoflight_companion.planning.costs import edge_cost_table
+from test_clearance import assert_flight_keeps, columns
 from test_planning import free_voxels, low_point, reference_cost
 
 SHEARED = energy.Wind(4.0, 1.5, reference_height_m=5.0, shear_exponent=0.3)
@@ -35,7 +44,7 @@ def assert_legal(occ, cells, start, goal):
     assert tuple(cells[0]) == tuple(start) and tuple(cells[-1]) == tuple(goal)
     steps = np.diff(cells, axis=0)
     assert np.abs(steps).max(initial=0) <= 1 and not np.any(np.all(steps == 0, axis=1))
-    for a, b in zip(cells[:-1], cells[1:]):  # the whole box of every move is free
+    for a, b in zip(cells[:-1], cells[1:], strict=True):  # the whole box of every move is free
         xs, ys, zs = np.meshgrid([a[0], b[0]], [a[1], b[1]], [a[2], b[2]], indexing="ij")
         assert np.all(occ.is_free(xs, ys, zs))
 
@@ -122,7 +131,7 @@ def test_plan_keeping_searches_costs_what_a_fresh_plan_costs():
     planning.keep_searches(200)
     first = planning.plan(city, starts[0], goal_m, model, speed=9.0)
     assert planning.kept_searches()["trees"] >= 1
-    for s, problem in zip(starts, fresh):
+    for s, problem in zip(starts, fresh, strict=True):
         table = problem.energy_table(9.0)
         kept = make_problem(city, s, goal_m, model)
         assert kept.occ is make_problem(city, s, goal_m, model).occ  # the kept occupancy
@@ -187,11 +196,191 @@ def test_the_race_costs_what_dijkstra_says(seed):
         table = edge_cost_table(energy.energy_model(), 1.0, 1.0, 7.0, SHEARED, nz=occ.nz)
         goal = tuple(free[rng.integers(len(free))])
         tree = GoalTree(occ, goal, table)
-        for _ in range(5):
+        for k in range(6):
             start = tuple(free[rng.integers(len(free))])
             expected = reference_cost(occ, table, start, goal)
+            tree.forward_won = bool(k % 2)  # either search first
             found = replan.race(tree, start)
             assert found.found == np.isfinite(expected)
             if found.found:
                 assert found.cost == pytest.approx(expected, rel=1e-9)
                 assert_legal(occ, found.cells, start, goal)
+
+
+# ----------------------------------------------------------------- reused flights (`reuse`)
+
+#: How far along its flight the vehicle has got at each replan, m (the daemon's case).
+FLOWN_M = 50.0
+#: A replan's flown energy against a fresh plan's from the same point (measured: within
+#: 1 % on the bundled city and the Malmö map, docs/results).
+ENERGY_RTOL = 0.01
+
+
+def point_along(waypoints_m, distance_m):
+    """The point `distance_m` along the polyline (not past its last leg)."""
+    legs = np.linalg.norm(np.diff(waypoints_m, axis=0), axis=1)
+    done = np.concatenate([[0.0], np.cumsum(legs)])
+    i = min(int(np.searchsorted(done, distance_m, side="right")) - 1, len(legs) - 1)
+    share = (distance_m - done[i]) / legs[i]
+    return waypoints_m[i] + (waypoints_m[i + 1] - waypoints_m[i]) * share
+
+
+def assert_keeps_every_rule(result, city, boxes):
+    """Independently of the planner: legs and corner cuts clear by distance, no two
+    waypoints nearer than the radius, none collinear; nothing left unresolved."""
+    w = result.waypoints_m
+    assert_flight_keeps(result, city, 1.0, 2.0, boxes=boxes)
+    assert np.linalg.norm(np.diff(w, axis=0), axis=1).min() >= result.acceptance_radius_m
+    assert not any(is_collinear(w[k - 1], w[k], w[k + 1]) for k in range(1, len(w) - 1))
+    assert result.unresolved == {"segments": 0, "chords": 0, "close": 0, "collinear": 0}
+
+
+@pytest.fixture
+def rebuilt(monkeypatch):
+    """The flights `reuse.rebuild_flight` made from kept ones (None: it fell back)."""
+    made = []
+    real = reuse.rebuild_flight
+
+    def spy(*args):
+        made.append(real(*args))
+        return made[-1]
+
+    monkeypatch.setattr(reuse, "rebuild_flight", spy)
+    return made
+
+
+def fresh_plan(*args, **kwargs):
+    """`planning.plan` with nothing kept, leaving what is kept as it was."""
+    held, replan._KEPT = replan._KEPT, None
+    try:
+        return planning.plan(*args, **kwargs)
+    finally:
+        replan._KEPT = held
+
+
+def assert_least_lattice_cost(city, here_m, goal_m, model, speed, result):
+    """The replan's lattice path from `here_m` costs what a fresh search of its route's table
+    finds; at a fixed speed, on EcoFlight's own route, what a fresh plan's search finds."""
+    problem = make_problem(city, here_m, goal_m, model)
+    kept = replan.kept_flight(reuse.flight_key(problem, speed))
+    assert np.array_equal(kept.cells, result.cells)
+    fresh = lattice_search(problem.occ, problem.start_cell, problem.goal_cell, kept.table)
+    assert tuple(result.cells[0]) == problem.start_cell
+    assert path_cost(result.cells, kept.table) == pytest.approx(fresh.cost, rel=1e-9)
+    if speed != "auto" and np.array_equal(kept.table, problem.energy_table(speed)):
+        assert result.lattice_energy_j == pytest.approx(fresh.cost, rel=1e-9)
+
+
+@pytest.mark.parametrize("speed", [9.0, "auto"])
+def test_a_replan_reuses_the_flight_at_the_least_lattice_cost_keeping_every_rule(
+        city, rebuilt, speed):
+    model = energy.energy_model()
+    boxes = columns(city)
+    start_m, goal_m = (maps.cell_to_enu(city, *c) for c in ((5, 5, 10), (590, 590, 30)))
+    planning.keep_searches(400)
+    flight = planning.plan(city, start_m, goal_m, model, speed=speed)
+    for _ in range(2):  # two replans, each FLOWN_M along the flight before
+        here_m = point_along(flight.waypoints_m, FLOWN_M)
+        fresh = fresh_plan(city, here_m, goal_m, model, speed=speed)
+        rebuilt.clear()
+        flight = planning.plan(city, here_m, goal_m, model, speed=speed)
+        assert rebuilt[-1] is not None  # the flight reused
+        assert_least_lattice_cost(city, here_m, goal_m, model, speed, flight)
+        assert_keeps_every_rule(flight, city, boxes)
+        assert flight.energy_j == pytest.approx(fresh.energy_j, rel=ENERGY_RTOL)
+
+
+def test_a_path_that_does_not_join_the_kept_one_gets_its_flight_made_whole(city, rebuilt):
+    model = energy.energy_model()
+    boxes = columns(city)
+    start_m, goal_m = (maps.cell_to_enu(city, *c) for c in ((5, 5, 10), (590, 590, 30)))
+    planning.keep_searches(400)
+    flight = planning.plan(city, start_m, goal_m, model, speed=9.0)
+    here_m = point_along(flight.waypoints_m, FLOWN_M)
+    key = reuse.flight_key(make_problem(city, here_m, goal_m, model), 9.0)
+    # the kept paths moved off the map but for their goal: no new path can join them
+    off = np.array([10_000, 0, 0])
+    kept = replan.kept_flight(key)
+    replan.keep_flight(key, dataclasses.replace(
+        kept, cells=np.concatenate([kept.cells[:-1] + off, kept.cells[-1:]])))
+    again = planning.plan(city, here_m, goal_m, model, speed=9.0)
+    fresh = fresh_plan(city, here_m, goal_m, model, speed=9.0)
+    assert rebuilt == [None]  # not reused: the flight made whole
+    assert_least_lattice_cost(city, here_m, goal_m, model, 9.0, again)
+    assert_keeps_every_rule(again, city, boxes)
+    assert again.energy_j == pytest.approx(fresh.energy_j, rel=ENERGY_RTOL)
+
+
+def test_join_is_the_first_shared_cell_and_nothing_but_the_goal_is_no_join():
+    old = np.array([(0, 0, 0), (1, 0, 0), (2, 0, 0), (3, 1, 0), (4, 1, 0)])
+    assert reuse.join(np.array([(1, 2, 0), (2, 1, 0), (3, 1, 0), (4, 1, 0)]), old) == (2, 3)
+    assert reuse.join(np.array([(0, 0, 0), (1, 1, 0), (2, 0, 0)]), old) == (0, 0)
+    assert reuse.join(np.array([(4, 3, 0), (4, 2, 0), (4, 1, 0)]), old) is None
+
+
+def test_nothing_kept_means_no_replan_and_a_plain_plan():
+    city = maps.random_city(40, 36, 16, 0.3, seed=2)
+    occ = maps.occupancy(city)
+    model = energy.energy_model()
+    start_m, goal_m = low_point(city, occ, 0, 4, 0, 4), low_point(city, occ, 34, 40, 30, 36)
+    assert reuse.replan_flight(make_problem(city, start_m, goal_m, model), "auto") is None
+    planning.keep_searches(50)
+    problem = make_problem(city, start_m, goal_m, model)  # on the kept occupancy
+    assert reuse.replan_flight(problem, "auto") is None  # keeping, nothing kept yet
+    first = planning.plan(city, start_m, goal_m, model)
+    assert replan.kept_flight(reuse.flight_key(problem, "auto"))
+    assert replan.kept_flight(reuse.flight_key(problem, 7.0)) is None  # another speed asked
+    assert first.energy_j == pytest.approx(fresh_plan(city, start_m, goal_m, model).energy_j,
+                                           rel=1e-9)
+
+
+def test_a_widened_plan_is_not_reused(rebuilt):
+    """The narrow-streets case of test_clearance (a turn the corner cut cannot keep clear,
+    planned over the blocks on the widened lattice): from above the blocks a fresh plan
+    needs no widening, so a replan plans afresh, as a fresh plan does."""
+    heights = np.full((60, 60), 25.0, np.float32)
+    heights[10:13, 5:30] = 0.0
+    heights[10:50, 27:30] = 0.0
+    city = maps.ObstacleMap(heights, 1.0, ceiling_agl=45.0)
+    start_m, goal_m = (6.5, 11.5, 2.5), (28.5, 48.5, 2.5)
+    model, boxes = energy.energy_model(), columns(city)
+    planning.keep_searches(50)
+    flight = planning.plan(city, start_m, goal_m, model)
+    assert flight.widened
+    here_m = point_along(flight.waypoints_m, 30.0)
+    fresh = fresh_plan(city, here_m, goal_m, model)
+    again = planning.plan(city, here_m, goal_m, model)
+    assert rebuilt == [] and again.widened == fresh.widened
+    assert_keeps_every_rule(again, city, boxes)
+    assert again.energy_j == pytest.approx(fresh.energy_j, rel=ENERGY_RTOL)
+
+
+def test_a_flight_goes_with_its_occupancy():
+    """An evicted occupancy's id may be reused by the next one made: its flights go too."""
+    model = energy.energy_model()
+    planning.keep_searches(50)
+    cities = [maps.random_city(30, 30, 12, 0.2, seed=s) for s in range(6)]
+    ends = []
+    for city in cities:
+        occ = maps.occupancy(city)
+        ends.append((low_point(city, occ, 0, 4, 0, 4), low_point(city, occ, 26, 30, 26, 30)))
+    planning.plan(cities[0], *ends[0], model)
+    key = reuse.flight_key(make_problem(cities[0], *ends[0], model), "auto")
+    assert replan.kept_flight(key) is not None
+    for city, (start_m, goal_m) in zip(cities[1:], ends[1:], strict=True):
+        planning.plan(city, start_m, goal_m, model)
+    live = {id(occ) for occ, _ in replan._KEPT.occupancies.values()}
+    assert len(live) < len(cities) and replan._KEPT.flights
+    assert all(k[0] in live for k in replan._KEPT.flights)
+
+
+def test_anchors_place_off_path_waypoints_at_the_nearest_cell_after_the_one_before():
+    cells = np.array([(0, 0, 0), (1, 0, 0), (2, 0, 0), (3, 0, 0)])
+
+    def anchors(waypoints):
+        return reuse._anchors(reuse.KeptFlight(np.zeros(26), cells, np.array(waypoints),
+                                               8.0, {}))
+
+    assert anchors([(0, 0, 0), (2, 0, 0), (3, 0, 0)]) == [0, 2, 3]
+    assert anchors([(0, 0, 0), (1, 1, 0), (2, -1, 0), (3, 0, 0)]) == [0, 1, 2, 3]
+    assert anchors([(0, 0, 0), (3, 1, 0), (1, 1, 0), (3, 0, 0)]) == [0, 3, 3, 3]

@@ -58,14 +58,23 @@ def rows(items) -> list[tuple]:
     return [tuple(getattr(i, f) for f in FIELDS) for i in items]
 
 
-async def transfer_with_retries(action, attempts: int = 8):
-    """What a link layer does: repeat a whole upload/download that timed out."""
+#: What a lossy link makes MAVSDK report: a timed-out item, or (PX4) a new transfer
+#: refused with "Busy" while the cut-short one has not timed out on the vehicle yet.
+_RETRIED = (MissionRawResult.TIMEOUT, MissionRawResult.PROTOCOL_ERROR)
+
+
+async def transfer_with_retries(action, attempts: int = 12):
+    """What a link layer does: repeat a whole upload/download that failed on the way."""
     for attempt in range(attempts):
         try:
             return await action()
         except MissionRawError as error:
-            if error.result != MissionRawResult.TIMEOUT or attempt == attempts - 1:
+            if error.result not in _RETRIED or attempt == attempts - 1:
                 raise
+            if error.result == MissionRawResult.PROTOCOL_ERROR:
+                # PX4 holds a cut-short transfer until its 5 s timeout; MAVSDK cannot
+                # cancel it for us (the product's link sends MISSION_ACK CANCELLED).
+                await asyncio.sleep(5.5)
 
 
 async def wait_for(predicate, timeout_s: float = 10.0, what: str = "condition"):
@@ -228,7 +237,7 @@ def test_20_percent_loss_both_ways_still_identical(mock_factory, mavsdk_system, 
     assert rows(downloaded) == rows(items)
     stats = mock.stats
     assert stats.dropped_in > count / 10 and stats.dropped_out > count / 10  # loss happened
-    assert mock.missions.rerequests > 0  # and the vehicle's re-requests repaired it
+    assert mock.missions.receiver.rerequests > 0  # and the vehicle's re-requests repaired it
 
 
 def test_latency_and_duplicates_do_not_corrupt_a_transfer(mock_factory, mavsdk_system):
@@ -342,7 +351,8 @@ class _Ground:
 
     def __init__(self, flavour: str):
         from sitl_mock.flavours import FLAVOURS
-        from sitl_mock.missions import Item, MissionServer
+        from sitl_mock.missions import MissionServer
+        from sitl_mock.plans import Item
 
         self.sent: list[tuple[float, object]] = []
         self.now_s = 0.0
@@ -386,7 +396,7 @@ def test_an_upload_left_unanswered_is_re_requested_and_given_up_on_the_real_time
     gaps = np.diff(requests)
     assert requests[0] == 0.5 and np.allclose(gaps, retry_s, atol=0.011), gaps
     assert abs(requests[-1] - (0.5 + gives_up_s)) <= retry_s + 0.02
-    assert ground.server.upload is None
+    assert ground.server.receiver.upload is None
     acks = [m.type for _, m in ground.answers("MISSION_ACK")]
     texts = [m.text for _, m in ground.answers("STATUSTEXT")]
     if flavour == "ardupilot":
@@ -414,9 +424,10 @@ def test_while_it_receives_a_vehicle_answers_as_its_firmware_does(flavour):
         assert acks == [mavlink.MAV_MISSION_ERROR]
         assert "Mission download request ignored, already active" in [
             m.text for _, m in ground.answers("STATUSTEXT")]
-        assert ground.server.upload is not None and len(ground.server.upload.received) == 1
+        upload = ground.server.receiver.upload
+        assert upload is not None and len(upload.received) == 1
         ground.send(ground.gcs.mission_ack_encode(1, 1, mavlink.MAV_MISSION_OPERATION_CANCELLED, 0))
-        assert ground.server.upload is None  # its partner's cancel ends it
+        assert ground.server.receiver.upload is None  # its partner's cancel ends it
 
 
 @pytest.mark.parametrize("flavour, answer", [("ardupilot", mavlink.MAV_MISSION_ERROR),
@@ -432,6 +443,99 @@ def test_a_last_item_repeated_after_its_ack_was_lost(flavour, answer):
     acks = [m.type for _, m in ground.answers("MISSION_ACK")]
     assert acks == [mavlink.MAV_MISSION_ACCEPTED, answer]
     assert [i.x for i in ground.server.nav_items()][1:] == [473977421]
+
+
+# ---- the vehicle's parts, alone -----------------------------------------------------------
+
+
+def _rules(flavour: str):
+    from sitl_mock.params import ParamStore
+    from sitl_mock.power import AIRFRAMES
+    from sitl_mock.rules import rules_for
+
+    return rules_for(flavour, ParamStore(flavour), AIRFRAMES[flavour])
+
+
+def _item(seq: int, command: int, north_m: float = 0.0, east_m: float = 0.0, z: float = 20.0):
+    from sitl_mock.plans import Item
+
+    lat, lon = int(round((HOME[0] + north_m / 111_320.0) * 1e7)), \
+        int(round((HOME[1] + east_m / (111_320.0 * math.cos(math.radians(HOME[0])))) * 1e7))
+    return Item(seq, 6, command, 0, 1, 0.0, 0.0, 0.0, 0.0, lat, lon, z)
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_the_vehicle_alone_flies_a_mission_through_its_phases_and_lands(flavour):
+    from sitl_mock.flight import AIRBORNE, GROUND, LANDING, TAKING_OFF, TOUCHDOWN
+    from sitl_mock.power import AIRFRAMES
+    from sitl_mock.vehicle import Vehicle
+
+    vehicle = Vehicle(HOME, _rules(flavour), AIRFRAMES[flavour])
+    items = [_item(0, 22, z=15.0), _item(1, 16, 60.0), _item(2, 16, 60.0, 60.0), _item(3, 21)]
+    vehicle.arm()
+    events = vehicle.start_mission(items, 0)
+    reached, phases, disarmed = list(events.reached), [vehicle.flight.phase], None
+    while disarmed is None and vehicle.time_s < 600.0:
+        events = vehicle.step(0.05)
+        reached += events.reached
+        disarmed = events.disarmed
+        if vehicle.flight.phase != phases[-1]:
+            phases.append(vehicle.flight.phase)
+    assert reached == [0, 1, 2, 3] and disarmed == "landed" and vehicle.landed
+    assert phases == [GROUND, TAKING_OFF, AIRBORNE, LANDING, TOUCHDOWN, GROUND]
+    assert 0.0 < vehicle.energy_used_j < vehicle.capacity_j
+    used = vehicle.energy_used_j / vehicle.capacity_j
+    assert vehicle.battery.remaining == pytest.approx(1 - used)
+
+
+def test_the_executor_keeps_speed_only_through_a_waypoint_where_the_path_goes_on():
+    from sitl_mock.executor import MissionExecutor
+    from sitl_mock.flight import Flight
+
+    rules = _rules("px4")
+    executor = MissionExecutor(HOME, rules, Flight(rules))
+    executor.items = [_item(0, 16, 50.0), _item(1, 16, 100.0), _item(2, 16, 100.0, 50.0)]
+    executor.begin(0)  # straight on through item 0
+    assert executor.flight.guide.exit_mps == pytest.approx(rules.corner_speed_mps(0.0, 2.0))
+    executor.begin(1)  # a right-angle turn at item 1
+    assert 0.0 < executor.flight.guide.exit_mps < rules.corner_speed_mps(0.0, 2.0)
+    executor.begin(2)  # the last item: a stop
+    assert executor.flight.guide.exit_mps == 0.0
+    assert executor.begin(3).mission_done and executor.complete
+
+
+def test_readiness_alone_times_home_and_the_ardupilot_prearm_texts():
+    from sitl_mock.faults import Faults
+    from sitl_mock.flavours import FLAVOURS, MANUAL
+    from sitl_mock.power import AIRFRAMES
+    from sitl_mock.readiness import Readiness
+    from sitl_mock.telemetry import Telemetry
+    from sitl_mock.vehicle import Vehicle
+
+    class Link:
+        faults = Faults()
+
+    flavour = FLAVOURS["ardupilot"]
+    vehicle = Vehicle(HOME, _rules("ardupilot"), AIRFRAMES["ardupilot"])  # in LOITER
+    telemetry = Telemetry(mavlink.MAVLink(None), flavour, vehicle)
+    said = []
+    readiness = Readiness(flavour, vehicle, telemetry, Link(),
+                          lambda *text: said.append((vehicle.time_s, *text)), 41.0)
+    home_s = None
+    while vehicle.time_s < 45.0:
+        readiness.update()
+        if telemetry.has_home and home_s is None:
+            home_s = vehicle.time_s
+        assert telemetry.ready == readiness.ekf_ready() == (vehicle.time_s >= 41.0)
+        vehicle.time_s = round(vehicle.time_s + 0.5, 6)
+    assert home_s == 20.0  # 48 % of the 41 s
+    assert said == [(30.0, mavlink.MAV_SEVERITY_CRITICAL, "PreArm: Need Position Estimate"),
+                    (41.0, mavlink.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS")]
+    vehicle.mode = MANUAL  # STABILIZE arms once the AHRS is ready, at 58 % of the 41 s
+    vehicle.time_s = 23.5
+    assert not readiness.armable() and readiness.not_ready_reason() == "Gyros inconsistent"
+    vehicle.time_s = 24.0
+    assert readiness.armable() and readiness.not_ready_reason() is None
 
 
 # ---- commands and flight ----------------------------------------------------------------
@@ -1039,7 +1143,7 @@ def test_landed_state_in_air_and_battery_through_mavsdk(mock_factory, mavsdk_sys
     snap = mock.snapshot()
     # BATTERY_STATUS: pack voltage, charge and energy used as the mock's own model drew them
     assert status.energy_consumed == pytest.approx(snap.energy_used_j / 100.0, abs=2)
-    assert status.current_consumed == pytest.approx(mock.vehicle.consumed_mah, abs=2)
+    assert status.current_consumed == pytest.approx(mock.vehicle.battery.consumed_mah, abs=2)
     assert status.battery_remaining == snap.battery_pct < 100
     if flavour == "ardupilot":  # SITL's fixed 12.6 V, ~350 W: ~28 A in flight
         assert battery.voltage_v == pytest.approx(12.6, abs=0.01)

@@ -87,7 +87,7 @@ def test_simplify_keeps_clearance_and_never_raises_energy():
             assert keep[0] == 0 and keep[-1] == len(cells) - 1
             assert np.all(np.diff(keep) > 0) and pinned[0] in keep
             assert len(keep) < len(cells)
-            for a, b in zip(cells[keep[:-1]], cells[keep[1:]]):
+            for a, b in zip(cells[keep[:-1]], cells[keep[1:]], strict=False):
                 assert segment_is_clear(problem.occ, a, b)
             before = energy_j(problem.to_metres(cells))
             after = energy_j(problem.to_metres(cells[keep]))
@@ -223,7 +223,7 @@ def test_flight_cells_keeps_every_rule_at_little_energy():
             assert tuple(w[0]) == tuple(cells[0]) and tuple(w[-1]) == tuple(cells[-1])
             assert tuple(cells[pinned[0]]) in {tuple(c) for c in w}
             points = problem.to_metres(w)
-            for a, b, pa, pb in zip(w[:-1], w[1:], points[:-1], points[1:]):
+            for a, b, pa, pb in zip(w[:-1], w[1:], points[:-1], points[1:], strict=False):
                 assert segment_is_clear(problem.occ, a, b)
                 assert problem.keepout.segment_is_clear(pa, pb)
             for k in range(1, len(w) - 1):

@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy import ndimage
 
 from ecoflight_companion.errors import MapError
@@ -118,22 +119,36 @@ def occupancy(
     if clearance_m < 0 or not math.isfinite(clearance_m):
         raise MapError(f"clearance_m is {clearance_m!r}; expected a finite number >= 0.")
     m = obstacle_map
-    vres = m.vertical_resolution
-    floor_m = dilated_tops(m, margin_m).astype(np.float64) + clearance_m
-    roof_m = m.ground.astype(np.float64) + m.ceiling_agl
+    low, high = _free_bounds(dilated_tops(m, margin_m), m.ground, float(clearance_m),
+                             float(m.ceiling_agl), float(m.vertical_resolution), int(m.nz))
+    return Occupancy(min_free_iz=low, max_free_iz=high, nz=m.nz)
 
-    def centre(iz: np.ndarray) -> np.ndarray:
-        return (iz + 0.5) * vres
 
-    # Closed forms, then one correction step so that rounding never disagrees
-    # with the rule as written on voxel centres.
-    low = np.ceil(floor_m / vres - 0.5)
-    low = np.where(centre(low - 1) >= floor_m, low - 1, low)
-    low = np.where(centre(low) < floor_m, low + 1, low)
-    high = np.floor(roof_m / vres - 0.5)
-    high = np.where(centre(high + 1) <= roof_m, high + 1, high)
-    high = np.where(centre(high) > roof_m, high - 1, high)
-    nz = m.nz
-    low = np.clip(low, 0, nz).astype(np.int32)
-    high = np.clip(high, -1, nz - 1).astype(np.int32)
-    return Occupancy(min_free_iz=low, max_free_iz=high, nz=nz)
+@njit(cache=True)
+def _free_bounds(tops, ground, clearance_m, ceiling_agl_m, vres, nz):
+    """(min_free_iz, max_free_iz) int32 [ny, nx] of the rule, column by column.
+
+    Closed forms, then one correction step each way so that rounding never disagrees
+    with the rule as written on voxel centres ((iz + 0.5) * vres); float64 throughout
+    (one pass over the columns instead of a dozen whole-array temporaries).
+    """
+    ny, nx = tops.shape
+    low = np.empty((ny, nx), dtype=np.int32)
+    high = np.empty((ny, nx), dtype=np.int32)
+    for iy in range(ny):
+        for ix in range(nx):
+            floor_m = np.float64(tops[iy, ix]) + clearance_m
+            lo = np.ceil(floor_m / vres - 0.5)
+            if (lo - 1 + 0.5) * vres >= floor_m:
+                lo -= 1
+            if (lo + 0.5) * vres < floor_m:
+                lo += 1
+            roof_m = np.float64(ground[iy, ix]) + ceiling_agl_m
+            hi = np.floor(roof_m / vres - 0.5)
+            if (hi + 1 + 0.5) * vres <= roof_m:
+                hi += 1
+            if (hi + 0.5) * vres > roof_m:
+                hi -= 1
+            low[iy, ix] = int(min(max(lo, 0.0), float(nz)))
+            high[iy, ix] = int(min(max(hi, -1.0), float(nz - 1)))
+    return low, high

@@ -29,6 +29,7 @@ from ecoflight_companion.planning.baselines import (
 )
 from ecoflight_companion.planning.ecoflight import plan_ecoflight
 from ecoflight_companion.planning.problem import Problem, make_problem
+from ecoflight_companion.planning import replan, reuse
 from ecoflight_companion.planning.replan import keep_searches, kept_searches
 from ecoflight_companion.planning.result import PlanResult
 from ecoflight_companion.planning.corners import ACCEPTANCE_RADIUS_M
@@ -104,7 +105,10 @@ def plan(
         returned with `unresolved["chords"]` > 0, which a caller that flies it
         must refuse. In a process that keeps searches (`keep_searches`, the daemon's
         planning worker), EcoFlight's searches to a goal planned to before are answered
-        from the kept goal tree (`replan`): the same least cost, far fewer expansions.
+        from the kept goal tree (`replan`): the same least cost, far fewer expansions;
+        and the last plan's flight is reused past the point where the new path joins
+        its path (`reuse`: only the head is simplified and refined again; the flown
+        energy is close to a fresh plan's, not always equal).
 
     Raises
     ------
@@ -123,22 +127,38 @@ def plan(
     problem = make_problem(obstacle_map, start_m, goal_m, model,
                            clearance_m=clearance_m, margin_m=margin_m, wind=wind,
                            acceptance_radius_m=acceptance_radius_m)
+    if algorithm != "ecoflight":
+        return _plan_on(problem, algorithm, speed, started)[0]
+    # A replan to a goal planned to before: the kept flight's tail, a new head (`reuse`).
+    replan.start_request()
+    result = reuse.replan_flight(problem, speed)
+    if result is None:
+        replan.start_request()
+        result, planned_on = _plan_on(problem, algorithm, speed, started)
+        reuse.remember(problem, speed, result, planned_on)
+    return result
+
+
+def _plan_on(problem: Problem, algorithm: str, speed: float | str,
+             started: float) -> tuple[PlanResult, Problem]:
+    """`algorithm`'s plan for `problem`, made again on the widened lattice when a corner
+    could not be cut clear; and the problem it was planned on."""
     result = _PLANNERS[algorithm](problem, speed)
     if result.is_bound or not result.unresolved.get("chords"):
-        return result
+        return result, problem
     # Some corner could not be cut clear on this path (a tight turn in a narrow street):
     # plan again on the lattice where every voxel is a safe corner (`Problem.widened`).
     wide = problem.widened()
     if wide is None:
-        return result
+        return result, problem
     try:
         second = _PLANNERS[algorithm](wide, speed)
     except NoPathError:
-        return result
+        return result, problem
     if second.unresolved.get("chords"):
-        return result
+        return result, problem
     return dataclasses.replace(second, expansions=result.expansions + second.expansions,
-                               planning_s=time.perf_counter() - started)
+                               planning_s=time.perf_counter() - started), wide
 
 
 __all__ = ["plan", "PlanResult", "ALGORITHMS", "Problem", "make_problem", "check_speed",

@@ -23,6 +23,9 @@ its edges is a clear segment for the exact voxel traversal.
 
 The edge cost of a move is taken at the layer of the voxel it leaves.
 
+The compiled kernels release the GIL (``nogil``), so independent searches run at
+once on threads (EcoFlight runs its own and its candidate's side by side).
+
 A search can be kept and resumed towards another goal (`_search_box` with a
 non-empty heap; `replan.GoalTree` runs it backwards from a goal, so that
 replans from new starts reuse it).
@@ -249,7 +252,7 @@ def _unflat(idx, sbx, sby):
     return lx, ly, lz
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _search_box(min_free, max_free, box, cost, moves, needs, vx, vy, vz, w, corr, q, start, goal,
                 state, g, where, keys, size, bricks, expand_goal, limit, g_limit):
     """A* inside box = (x0, x1, y0, y1, z0, z1, sbx, sby); voxels outside are blocked.
@@ -402,7 +405,7 @@ def _search_box(min_free, max_free, box, cost, moves, needs, vx, vy, vz, w, corr
     return -1, expansions, keys, size, touched
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _trace_back(state, box, moves, goal):
     """Follow parent moves from the goal back to the start; global cells, start first."""
     x0, y0, z0, sbx, sby = box[0], box[2], box[4], box[6], box[7]
@@ -551,7 +554,7 @@ def lattice_search(
     return SearchResult(cells, _path_cost(cells, table, _MOVES64), int(expansions))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _path_cost(cells, table, moves):
     """Sum of the float edge costs along cells, start to goal (the move of each step)."""
     total = 0.0

@@ -31,10 +31,12 @@ by construction.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ecoflight_companion.planning.lattice import MOVES
-from ecoflight_companion.planning.problem import Problem
+from ecoflight_companion.planning.problem import GAP_TOLERANCE, Problem, gap_bound
 from ecoflight_companion.planning.result import (
     Flight,
     best_flown_speed,
@@ -82,14 +84,44 @@ def leg_table(problem: Problem, speed_mps: float) -> np.ndarray:
     return table
 
 
-def flown_legs_route(problem: Problem, speed_mps: float) -> tuple[np.ndarray, int]:
-    """The least-cost lattice path under `leg_table` at `speed_mps`, and its A* expansions."""
+@dataclass(frozen=True)
+class LegsRoute:
+    """The flown-legs route: its cells, least cost under `leg_table` at `speed_mps`, and the
+    A* expansions its search took."""
+
+    cells: np.ndarray
+    cost: float
+    speed_mps: float
+    expansions: int
+
+
+def flown_legs_route(problem: Problem, speed_mps: float) -> LegsRoute:
+    """The least-cost lattice path under `leg_table` at `speed_mps` (NoPathError if none)."""
     search = problem.full_search(leg_table(problem, speed_mps))
-    return search.cells, search.expansions
+    return LegsRoute(search.cells, search.cost, float(speed_mps), search.expansions)
 
 
-def least_energy_flight(problem: Problem, flight: Flight, speed: float | str
-                        ) -> tuple[Flight, int]:
+def legs_route_at(problem: Problem, speed_mps: float, searched: LegsRoute | None = None
+                  ) -> tuple[LegsRoute, int]:
+    """The flown-legs route for `speed_mps`, and the expansions spent on it now.
+
+    `searched` (made at another speed, e.g. beside EcoFlight's first search) is kept when
+    its certified gap at `speed_mps` (`problem.gap_bound` of the two leg tables) is at most
+    `problem.GAP_TOLERANCE`; otherwise the route is searched again at `speed_mps`.
+    """
+    if searched is not None:
+        if searched.speed_mps == speed_mps:
+            return searched, 0
+        gap = gap_bound(searched.cells, leg_table(problem, searched.speed_mps),
+                        leg_table(problem, speed_mps), searched.cost)
+        if gap <= GAP_TOLERANCE:
+            return searched, 0
+    route = flown_legs_route(problem, speed_mps)
+    return route, route.expansions
+
+
+def least_energy_flight(problem: Problem, flight: Flight, speed: float | str,
+                        legs: LegsRoute | None = None) -> tuple[Flight, int]:
     """The cheapest as flown of `flight` (EcoFlight's own) and the flown-legs route's.
 
     The candidate route is flown as `flight` was: at the fixed speed
@@ -104,11 +136,13 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str
     problem : Problem
     flight : the flight of the least-energy lattice path at its speed
     speed : "auto" or the fixed cruise speed (m/s)
+    legs : the flown-legs route if already searched (at `flight`'s speed, or at another
+        speed within `problem.GAP_TOLERANCE` certified: `legs_route_at`), else None
 
     Returns
     -------
     (Flight, expansions) : the chosen flight, polished; the A* expansions the
-        candidate's search took.
+        candidate's search took (0 when `legs` is kept).
 
     Raises
     ------
@@ -118,7 +152,8 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str
     if len(flight.waypoints_m) < 2:
         return flight, 0
     automatic = speed == "auto"
-    cells, spent = flown_legs_route(problem, flight.speed_mps)
+    route, spent = legs_route_at(problem, flight.speed_mps, legs)
+    cells = route.cells
     flights = [best_flown_speed(problem, flight) if automatic else flight]
     if not (cells.shape == flight.cells.shape and np.array_equal(cells, flight.cells)):
         flights.append(flight_at_best_speed(problem, cells) if automatic
@@ -128,4 +163,5 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str
     return (best_flown_speed(problem, best) if automatic else best), spent
 
 
-__all__ = ["least_energy_flight", "flown_legs_route", "leg_table", "LEG_MOVES"]
+__all__ = ["least_energy_flight", "flown_legs_route", "legs_route_at", "LegsRoute", "leg_table",
+           "LEG_MOVES"]

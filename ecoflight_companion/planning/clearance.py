@@ -422,7 +422,7 @@ class Keepout:
     def path_is_clear(self, points_m: np.ndarray) -> bool:
         """Whether every leg of a polyline [N, 3] passes `segment_is_clear`."""
         points = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
-        return all(self.segment_is_clear(a, b) for a, b in zip(points[:-1], points[1:]))
+        return all(self.segment_is_clear(a, b) for a, b in zip(points[:-1], points[1:], strict=False))
 
 
 def keepout(obstacle_map, clearance_m: float = 2.0, margin_m: float = 1.0) -> Keepout:

@@ -52,8 +52,8 @@ def corner_chord(before_m: Sequence[float], corner_m: Sequence[float], after_m: 
 
 def turn_deg(before_m, corner_m, after_m) -> float:
     """How much the path turns at `corner_m`, in degrees (0: straight on)."""
-    u = [float(c) - float(b) for b, c in zip(before_m, corner_m)]
-    v = [float(a) - float(c) for c, a in zip(corner_m, after_m)]
+    u = [float(c) - float(b) for b, c in zip(before_m, corner_m, strict=False)]
+    v = [float(a) - float(c) for c, a in zip(corner_m, after_m, strict=False)]
     lu, lv = math.hypot(*u), math.hypot(*v)
     if lu == 0 or lv == 0:
         return 0.0
@@ -65,7 +65,7 @@ def offset_m(before_m, corner_m, after_m) -> float:
     """Distance from `corner_m` to the segment joining its neighbours."""
     p = [float(v) for v in before_m]
     c = [float(v) for v in corner_m]
-    d = [float(n) - q for q, n in zip(p, after_m)]
+    d = [float(n) - q for q, n in zip(p, after_m, strict=False)]
     length2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
     t = 0.0
     if length2 > 0:

@@ -31,21 +31,32 @@ again as before.
 
 Of every (path, speed) costed the cheapest flight is kept; then the flight of its
 flown-legs route is costed too and the cheaper as flown is returned, polished
-(`candidates.least_energy_flight`), so the result is never worse than planning
-at the max-range speed alone; when the alternation converges, the chosen speed
-is optimal for the returned path to within the tolerance of the search.
+(`candidates.least_energy_flight`). That route is searched at the first speed, on a
+second thread beside EcoFlight's own first search (`_first_searches`: the two
+full searches are independent and the compiled A* releases the GIL), and kept
+for the chosen speed when certified within GAP_TOLERANCE of the least flown-legs
+cost there (`candidates.legs_route_at`; searched again otherwise). So the result
+is never worse than planning at the max-range speed alone; when the alternation
+converges, the chosen speed is optimal for the returned path to within the
+tolerance of the search.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from concurrent.futures import Future, ThreadPoolExecutor, wait
 
 import numpy as np
 
 from ecoflight_companion.energy import best_cruise_speed_mps
-from ecoflight_companion.planning.candidates import least_energy_flight
-from ecoflight_companion.planning.problem import Problem, path_cost
+from ecoflight_companion.planning.astar import SearchResult
+from ecoflight_companion.planning.candidates import (
+    LegsRoute,
+    flown_legs_route,
+    least_energy_flight,
+)
+from ecoflight_companion.planning.problem import GAP_TOLERANCE, Problem, gap_bound
 from ecoflight_companion.planning.replan import search_speed_mps
 from ecoflight_companion.planning.result import (
     Flight,
@@ -57,9 +68,6 @@ from ecoflight_companion.planning.result import (
 
 SPEED_TOLERANCE_MPS = 0.05
 MAX_SPEED_ROUNDS = 4
-#: A path whose certified gap (`speed_gap_bound`) at the next speed is at most this is
-#: flown at that speed without a new search.
-GAP_TOLERANCE = 1e-3
 
 
 def _least_energy_path_flight(problem: Problem, speed_mps: float) -> tuple[Flight, int]:
@@ -71,18 +79,13 @@ def _least_energy_path_flight(problem: Problem, speed_mps: float) -> tuple[Fligh
 def speed_gap_bound(problem: Problem, cells: np.ndarray, searched_mps: float, least_j: float,
                     speed_mps: float) -> float:
     """How much more than the least lattice cost at `speed_mps` the path `cells` may cost
-    (relative), given that it is a least-cost path at `searched_mps`, costing `least_j`.
-
-    Every edge costs at least r = min(table(speed) / table(searched)) times its cost at the
-    searched speed, so every path, the least at `speed_mps` too, costs at least r * least_j
-    there: the bound is path_cost(cells at speed_mps) / (r * least_j) - 1 (0 at the same
-    speed).
+    (relative), given that it is a least-cost path at `searched_mps`, costing `least_j`
+    (`problem.gap_bound` of the two speeds' energy tables; 0 at the same speed).
     """
-    if speed_mps == searched_mps or least_j <= 0.0:
+    if speed_mps == searched_mps:
         return 0.0
-    before, after = problem.energy_table(searched_mps), problem.energy_table(speed_mps)
-    ratio = float(np.min(after / before))
-    return max(0.0, path_cost(cells, after) / (ratio * least_j) - 1.0)
+    return gap_bound(cells, problem.energy_table(searched_mps), problem.energy_table(speed_mps),
+                     least_j)
 
 
 def plan_ecoflight(problem: Problem, speed: float | str = "auto") -> PlanResult:
@@ -118,17 +121,24 @@ def plan_ecoflight(problem: Problem, speed: float | str = "auto") -> PlanResult:
     """
     started = time.perf_counter()
     problem.check_pockets()
+    model = problem.model
+    if speed == "auto":
+        (sx, sy, _), (gx, gy, _) = problem.start_cell, problem.goal_cell
+        heading_deg = math.degrees(math.atan2(gx - sx, gy - sy))
+        speed_mps = search_speed_mps(best_cruise_speed_mps(model, problem.wind, heading_deg),
+                                     model)
+    else:
+        speed_mps = float(speed)
+    search, pending = _first_searches(problem, speed_mps)
     if speed != "auto":
-        flight, expansions = _least_energy_path_flight(problem, float(speed))
-        flight, spent = least_energy_flight(problem, flight, float(speed))  # issue 14
-        return make_result("ecoflight", problem, flight, expansions=expansions + spent,
+        legs = _joined(pending)
+        flight = flight_from_cells(problem, search.cells, speed_mps)
+        flight, spent = least_energy_flight(problem, flight, speed_mps, legs)  # issue 14
+        return make_result("ecoflight", problem, flight,
+                           expansions=search.expansions + _expansions(legs) + spent,
                            started_s=started)
 
-    (sx, sy, _), (gx, gy, _) = problem.start_cell, problem.goal_cell
-    heading_deg = math.degrees(math.atan2(gx - sx, gy - sy))
-    model = problem.model
-    speed_mps = search_speed_mps(best_cruise_speed_mps(model, problem.wind, heading_deg), model)
-    searched_mps, search = speed_mps, problem.full_search(problem.energy_table(speed_mps))
+    searched_mps = speed_mps
     flights: list[Flight] = []
     expansions = search.expansions
     for _ in range(MAX_SPEED_ROUNDS):
@@ -150,8 +160,45 @@ def plan_ecoflight(problem: Problem, speed: float | str = "auto") -> PlanResult:
         search = problem.full_search(problem.energy_table(speed_mps))
         expansions += search.expansions
     best = min(flights, key=lambda f: f.energy_j)
-    chosen, spent = least_energy_flight(problem, best, "auto")  # issue 14
+    legs = _joined(pending)  # the rounds above ran while the candidate's search went on
+    chosen, spent = least_energy_flight(problem, best, "auto", legs)  # issue 14
     return make_result(
-        "ecoflight", problem, chosen, expansions=expansions + spent, started_s=started,
+        "ecoflight", problem, chosen, expansions=expansions + _expansions(legs) + spent,
+        started_s=started,
         speed_trials=[(f.speed_mps, f.energy_j) for f in flights + [chosen]],
     )
+
+
+def _first_searches(problem: Problem, speed_mps: float) -> tuple[SearchResult, Future | None]:
+    """EcoFlight's search at `speed_mps`, and its candidate's (`candidates.flown_legs_route`)
+    at the same speed started beside it on a second thread: the compiled A* releases the
+    GIL and the two are independent (a companion computer has the cores), so they run at
+    once, and the speed rounds that follow run while the candidate's goes on. The results
+    are the same, bit for bit, as one after the other. None for the candidate when start
+    and goal are one voxel (nothing to fly).
+
+    Raises
+    ------
+    NoPathError
+        No path joins start and goal (after the candidate's search has stopped too).
+    """
+    table = problem.energy_table(speed_mps)
+    if problem.start_cell == problem.goal_cell:
+        return problem.full_search(table), None
+    pool = ThreadPoolExecutor(max_workers=1)
+    pending = pool.submit(flown_legs_route, problem, speed_mps)
+    pool.shutdown(wait=False)  # the thread ends with its one search
+    try:
+        return problem.full_search(table), pending
+    except BaseException:
+        wait([pending])  # no search left running behind an error
+        raise
+
+
+def _joined(pending: Future | None) -> LegsRoute | None:
+    """The candidate's route once its search is done (its NoPathError, if any, raised)."""
+    return None if pending is None else pending.result()
+
+
+def _expansions(legs: LegsRoute | None) -> int:
+    return 0 if legs is None else legs.expansions

@@ -7,6 +7,7 @@ way (NoPathError: enclosed start, enclosed goal, or a ceiling too low).
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field, replace
 from typing import Sequence
 
@@ -25,6 +26,12 @@ from ecoflight_companion.planning.costs import edge_cost_table
 #: Expansions spent, before a search, checking that neither end is shut in a
 #: small pocket (a big A* would otherwise exhaust the whole city to learn it).
 POCKET_EXPANSIONS = 20_000
+#: A path whose certified gap (`gap_bound`) under a changed cost table is at most this is
+#: kept for that table without a new search (EcoFlight's speed rounds, its candidate).
+GAP_TOLERANCE = 1e-3
+# The kept trees (`replan.Kept`) are one cache shared by the process: full searches that
+# run at once on threads consult it one at a time (fresh searches need no lock).
+_KEPT_LOCK = threading.Lock()
 
 # code (dx+1)*9 + (dy+1)*3 + (dz+1) of a move -> its row in MOVES
 _MOVE_INDEX = np.full(27, -1, dtype=np.int64)
@@ -133,9 +140,11 @@ class Problem:
         """A* over the whole grid from start to goal; NoPathError (explained) if none.
 
         When the process keeps searches (`replan.keep_searches`), the goal's kept
-        tree answers (same cost, usually far fewer expansions on a replan).
+        tree answers (same cost, usually far fewer expansions on a replan). Safe to
+        call from several threads at once (the compiled search releases the GIL).
         """
-        result = replan.kept_search(self.occ, self.start_cell, self.goal_cell, table)
+        with _KEPT_LOCK:
+            result = replan.kept_search(self.occ, self.start_cell, self.goal_cell, table)
         if result is None:
             result = lattice_search(self.occ, self.start_cell, self.goal_cell, table)
         if not result.found:
@@ -281,3 +290,24 @@ def path_cost(cells: np.ndarray, table: np.ndarray) -> float:
     table = np.asarray(table, dtype=np.float64).reshape(-1, 26)
     layers = np.asarray(cells)[:-1, 2] if table.shape[0] > 1 else 0
     return float(table[layers, move_indices(cells)].sum())
+
+
+def gap_bound(cells: np.ndarray, before: np.ndarray, after: np.ndarray, least: float) -> float:
+    """How much more than the least cost under the table `after` the path `cells` may cost
+    (relative), given that it is a least-cost path under `before`, costing `least`.
+
+    Every edge costs at least r = min(after / before) times its cost under `before`, so
+    every path, the least under `after` too, costs at least r * least there: the bound is
+    path_cost(cells, after) / (r * least) - 1 (0 when the tables are equal).
+
+    Example
+    -------
+    >>> cells = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0]])
+    >>> table = np.full(26, 2.0)
+    >>> gap_bound(cells, table, table, 4.0), round(gap_bound(cells, table, 1.5 * table, 4.0), 12)
+    (0.0, 0.0)
+    """
+    if least <= 0.0 or np.array_equal(before, after):
+        return 0.0
+    ratio = float(np.min(np.asarray(after) / np.asarray(before)))
+    return max(0.0, path_cost(cells, after) / (ratio * least) - 1.0)

@@ -110,7 +110,7 @@ class _CellRules:
         chord clear, and every other corner's chord clear if it was (was_ok: waypoint ->
         its chord was clear)."""
         seq = [w[lo - 1]] + new + [w[hi + 1]]
-        for a, b in zip(seq[:-1], seq[1:]):
+        for a, b in zip(seq[:-1], seq[1:], strict=False):
             if not self.segment_ok(a, b):
                 return False
         trial = w[:lo] + new + w[hi + 1:]
@@ -130,9 +130,9 @@ class _CellRules:
     def failures(self, w: list) -> dict:
         """What still breaks a rule: counts of bad segments, chords, close pairs, collinear."""
         return {
-            "segments": sum(not self.segment_ok(a, b) for a, b in zip(w[:-1], w[1:])),
+            "segments": sum(not self.segment_ok(a, b) for a, b in zip(w[:-1], w[1:], strict=False)),
             "chords": sum(not ok for ok in self.chords_ok(w, range(1, len(w) - 1))),
-            "close": sum(not self.spaced(a, b) for a, b in zip(w[:-1], w[1:])),
+            "close": sum(not self.spaced(a, b) for a, b in zip(w[:-1], w[1:], strict=False)),
             "collinear": sum(self.collinear(w[k - 1], w[k], w[k + 1])
                              for k in range(1, len(w) - 1)),
         }

@@ -23,7 +23,11 @@ worker): from then on `planning.plan` takes its occupancy and keep-out rule,
 and every full search (EcoFlight's and its candidates'), from a bounded cache (`Kept`) keyed by the map's
 content, the clearance and margin, the goal cell and the exact cost table
 (model, speed, wind). Least recently used trees are dropped beyond `max_mb`
-(counted in touched 4 KiB pages of their arrays).
+(counted in touched 4 KiB pages of their arrays). With them it keeps, per
+request key, the flight of the last plan (`keep_flight`; a replan rebuilds
+only its head, `reuse`), and logs the current request's searches
+(`request_searches`) so that `reuse.remember` knows which table the flight's
+path came from.
 """
 
 from __future__ import annotations
@@ -47,6 +51,10 @@ from ecoflight_companion.planning.heuristic import heuristic_tables
 _BRICK_BYTES = 512 * (8 + 4 + 1)
 #: Occupancies (with their keep-out rule) kept at most: a map's plain and widened lattice.
 _MAX_OCCUPANCIES = 4
+#: Flights kept for reuse (`keep_flight`: one per map, options and goal) and searches logged
+#: per request (`request_searches`: an automatic plan makes a handful) at most.
+_MAX_FLIGHTS = 16
+_MAX_SEARCHED = 32
 #: Automatic plans search at multiples of this speed (m/s), so replans meet the same tables.
 SPEED_STEP_MPS = 0.05
 
@@ -188,6 +196,7 @@ class GoalTree(ResumableSearch):
 
     def __init__(self, occ: maps.Occupancy, goal_cell, cost_table: np.ndarray) -> None:
         super().__init__(occ, goal_cell, cost_table, backward=True)
+        self.forward_won = False  # the last `race` was won by the forward search
 
     def path_from(self, start_cell) -> SearchResult:
         """Least-cost path from `start_cell` to the goal (cells start first), as a search
@@ -211,21 +220,33 @@ def race(tree: GoalTree, start_cell) -> SearchResult:
     expansions against 1 905: the goal's side is the hard one), so the kept tree is
     grown towards the start in rounds while a forward A* runs beside it with a quarter
     of the budget (HEAD_START). The first to reach the other end answers; the tree keeps
-    what it has grown. Either way the path is least-cost, and a forward search that
-    wins returns exactly the path `lattice_search` would.
+    what it has grown. A start the tree has closed is traced at once; after a race the
+    forward search won, it goes first (a goal whose side is the hard one stays so, and
+    the replan then costs about one forward search). Either way the path is least-cost,
+    and a forward search that wins returns exactly the path `lattice_search` would.
     """
-    forward, chunk, spent = None, RACE_CHUNK, 0
+    if tree.has_closed(start_cell):
+        return tree.result(start_cell, 0)
+    forward = ResumableSearch(tree.occ, start_cell, tree.table, backward=False)
+    chunk, spent, first = RACE_CHUNK, 0, tree.forward_won
     while True:
-        code, used = tree.advance(start_cell, HEAD_START * chunk)
-        spent += used
-        if code == FOUND:
-            return tree.result(start_cell, spent)
-        if code == STOPPED:
-            if forward is None:
-                forward = ResumableSearch(tree.occ, start_cell, tree.table, backward=False)
+        code = STOPPED
+        if first:
             code, used = forward.advance(tree.root, chunk)
             spent += used
             if code == FOUND:
+                return forward.result(tree.root, spent)
+        if code == STOPPED:
+            code, used = tree.advance(start_cell, HEAD_START * chunk)
+            spent += used
+            if code == FOUND:
+                tree.forward_won = False
+                return tree.result(start_cell, spent)
+        if code == STOPPED and not first:
+            code, used = forward.advance(tree.root, chunk)
+            spent += used
+            if code == FOUND:
+                tree.forward_won = True
                 return forward.result(tree.root, spent)
         if code == NO_PATH:
             return SearchResult(np.empty((0, 3), dtype=np.int32), float("inf"), spent)
@@ -260,6 +281,11 @@ class Kept:
     max_bytes: int
     occupancies: OrderedDict = field(default_factory=OrderedDict)
     trees: OrderedDict = field(default_factory=OrderedDict)
+    # the last flight planned per request key (`reuse.flight_key`: id of the Occupancy
+    # first), least recently used first
+    flights: OrderedDict = field(default_factory=OrderedDict)
+    # the full searches of the request under way (`request_searches`)
+    searched: list = field(default_factory=list)
     # id(map) -> (weak reference, digest): a map planned on again is not hashed again
     digests: dict = field(default_factory=dict)
 
@@ -281,6 +307,9 @@ class Kept:
                 old, _ = self.occupancies.popitem(last=False)[1]
                 self.trees = OrderedDict((k, t) for k, t in self.trees.items()
                                          if t.occ is not old)
+                # its id may be reused by the next occupancy made
+                self.flights = OrderedDict((k, f) for k, f in self.flights.items()
+                                           if k[0] != id(old))
         self.occupancies.move_to_end(key)
         return self.occupancies[key]
 
@@ -372,7 +401,43 @@ def kept_search(occ: maps.Occupancy, start_cell, goal_cell,
         return None
     result = race(_KEPT.tree(occ, goal_cell, table), start_cell)
     _KEPT.trim()
+    _KEPT.searched.append((occ, tuple(int(v) for v in goal_cell), table, result.cells))
+    del _KEPT.searched[:-_MAX_SEARCHED]
     return result
+
+
+def start_request() -> None:
+    """Forget the searches of earlier requests: `request_searches` then lists this one's."""
+    if _KEPT is not None:
+        _KEPT.searched.clear()
+
+
+def request_searches() -> list:
+    """The kept searches since `start_request`: (occupancy, goal cell, table, cells), oldest
+    first; [] when not keeping."""
+    return [] if _KEPT is None else list(_KEPT.searched)
+
+
+def kept_flight(key: tuple):
+    """The flight kept under `key` (`keep_flight`), or None (also when not keeping)."""
+    if _KEPT is None:
+        return None
+    found = _KEPT.flights.get(key)
+    if found is not None:
+        _KEPT.flights.move_to_end(key)
+    return found
+
+
+def keep_flight(key: tuple, flight) -> None:
+    """Keep `flight` under `key` for the next replan (at most _MAX_FLIGHTS keys; a no-op
+    when not keeping). key[0] is the id of the kept occupancy it was planned on: the
+    flight goes with that occupancy."""
+    if _KEPT is None:
+        return
+    _KEPT.flights[key] = flight
+    _KEPT.flights.move_to_end(key)
+    while len(_KEPT.flights) > _MAX_FLIGHTS:
+        _KEPT.flights.popitem(last=False)
 
 
 def known_connected(occ: maps.Occupancy, start_cell, goal_cell) -> bool:

@@ -1,0 +1,237 @@
+"""A replan that reuses the previous plan's flight: only its head is built again.
+
+A daemon replans to the same goal from wherever the vehicle has got to. The
+kept goal tree (`replan`) answers the new start's search, and the new
+least-cost path usually meets the previous plan's lattice path after a short
+head; from the first cell they share, the rest of the old path is least-cost
+too. The previous flight's waypoints past that cell were already simplified,
+tidied, repaired and polished against the same occupancy and keep-out, so a
+replan (`replan_flight`)
+
+1. searches the table of the route the last plan flew (EcoFlight's own path or
+   the flown-legs route, `candidates`) again, from its kept tree: the least
+   cost a fresh search of that table finds, exactly;
+2. joins the new path to the old one at their first shared cell (`join`) and
+   takes the first old waypoint past it;
+3. string-pulls only the head, the path up to that waypoint
+   (`waypoints.simplify`), and refines head and tail together, the tail's
+   waypoints past its first two held (`refine.refine_waypoints`: only the head
+   and the waypoints around the join move; the rules are checked on the whole
+   list);
+4. costs the new flight with the flight model, at its best flown speed with
+   "auto" (`result.best_flown_speed`).
+
+A path that does not join the old one (or joins it past its last corner), or
+a rebuilt flight that leaves more of a rule unresolved than the old one did,
+gets its flight made whole (`result.flight_from_cells`, polished), as a fresh
+plan makes it. When nothing is kept for the request (none yet, or the last
+plan was made on the widened lattice, `Problem.widened`), or the flight has a
+corner cut unresolved, `replan_flight` returns None and the caller plans as
+usual (widening the lattice if need be); `remember` keeps the flight of that
+plan. A replan keeps the last plan's choice of route and simplifies the head
+at the last plan's speed, so its flown energy is close to a fresh plan's,
+not equal (tests/test_replan.py states the tolerance; the spread measured on
+random cities and the real maps is in the issue 16 report).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import pickle
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ecoflight_companion import maps
+from ecoflight_companion.planning import replan
+from ecoflight_companion.planning.clearance import keepout
+from ecoflight_companion.planning.problem import Problem
+from ecoflight_companion.planning.refine import refine_waypoints
+from ecoflight_companion.planning.result import (
+    Flight,
+    PlanResult,
+    _local_energy,
+    _path_energy,
+    best_flown_speed,
+    flight_from_cells,
+    flown_energy_j,
+    make_result,
+    polish_flight,
+)
+from ecoflight_companion.planning.waypoints import simplify
+
+
+@dataclass(frozen=True, eq=False)
+class KeptFlight:
+    """What a replan reuses of the last plan of a request key (`flight_key`).
+
+    table: the cost table the route was searched with (its kept tree answers again);
+    cells: the flown lattice path, int64 [N, 3];
+    waypoint_cells: the flight's waypoints as voxels, int64 [M, 3];
+    speed_mps: its cruise speed; unresolved: its `Flight.unresolved` (a rebuilt flight may
+    leave no more of any rule).
+    """
+
+    table: np.ndarray
+    cells: np.ndarray
+    waypoint_cells: np.ndarray
+    speed_mps: float
+    unresolved: dict
+
+
+def flight_key(problem: Problem, speed: float | str) -> tuple:
+    """What must be the same for a plan to reuse another's flight: the occupancy (map,
+    clearance and margin: the kept object), the goal, the radius, the model and wind
+    (their pickled digest: a daemon unpickles a new model for every request) and the
+    speed asked."""
+    digest = hashlib.blake2b(pickle.dumps((problem.model, problem.wind)), digest_size=16)
+    return (id(problem.occ), problem.goal_cell, problem.acceptance_radius_m,
+            digest.digest(), speed if speed == "auto" else float(speed))
+
+
+def join(new_cells: np.ndarray, old_cells: np.ndarray) -> tuple[int, int] | None:
+    """(i, j): the first cell of `new_cells` that `old_cells` passes too, new_cells[i] ==
+    old_cells[j]; None when they share no cell but their last.
+
+    Both least-cost paths to the same goal, their tails from that cell cost the same
+    (each is a least-cost path from it), so new_cells[:i] + old_cells[j:] is least-cost.
+
+    Example
+    -------
+    >>> old = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]])
+    >>> new = np.array([[1, 1, 0], [2, 1, 0], [2, 0, 0], [3, 0, 0]])
+    >>> join(new, old)
+    (2, 2)
+    """
+    old = np.asarray(old_cells)
+    where = {tuple(int(v) for v in c): k for k, c in enumerate(old[:-1])}
+    return next(((i, where[tuple(int(v) for v in c)]) for i, c in enumerate(new_cells)
+                 if tuple(int(v) for v in c) in where), None)
+
+
+def rebuild_flight(problem: Problem, cells: np.ndarray, kept: KeptFlight,
+                   speed_mps: float) -> Flight | None:
+    """The flight of a least-cost lattice path to `kept`'s goal, made of a new head and
+    `kept`'s waypoints past the join (`join`), at `speed_mps`; None when the paths do not
+    join before the last kept corner, or a rule is left unresolved more often than in
+    `kept`.
+
+    `cells` (of the asked lattice, not widened) is followed up to the join and
+    `kept.cells` from there (the returned flight's `cells`): a path of the same least
+    cost. Polished, near the head only, at `speed_mps`.
+    """
+    at = join(cells, kept.cells)
+    if at is None:
+        return None
+    i, j = at
+    cells = np.concatenate([cells[:i], kept.cells[j:]])
+    anchors = _anchors(kept)
+    # the first kept waypoint past the join (by its lattice cell): the head ends there
+    tail = next((m for m in range(1, len(anchors)) if anchors[m] > j), None)
+    if tail is None or tail == len(anchors) - 1:
+        return None  # nothing to reuse but the goal
+    end = i + anchors[tail] - j
+    head = np.ascontiguousarray(cells[:end + 1], dtype=np.int64)
+    energy_j = _path_energy(problem, speed_mps)
+    rule = problem.keepout or keepout(problem.map, problem.clearance_m, problem.margin_m)
+    keep = simplify(head, problem.occ, energy_j, problem.to_metres, keepout=rule)
+    # the head ends at the kept waypoint itself (off the path, if a polish moved it); the
+    # segment to it is judged with the rest (`Waypoints.unresolved["segments"]`)
+    waypoint_cells = np.concatenate([head[keep[:-1]], kept.waypoint_cells[tail:]])
+    # held: the tail past its first two waypoints (already refined)
+    held = [tuple(int(v) for v in c) for c in kept.waypoint_cells[tail + 2:-1]]
+    made = refine_waypoints(waypoint_cells, problem.occ, rule, energy_j,
+                            problem.to_metres, pinned_cells=held,
+                            acceptance_radius_m=problem.acceptance_radius_m,
+                            local_energy_j=_local_energy(problem, speed_mps), polish=True)
+    if any(count > kept.unresolved.get(name, 0) for name, count in made.unresolved.items()):
+        return None  # made whole instead, as a fresh plan makes it
+    waypoints = problem.to_metres(made.cells)
+    return Flight(cells, waypoints, float(speed_mps),
+                  flown_energy_j(problem, waypoints, speed_mps), made.unresolved,
+                  polished=True)
+
+
+def _anchors(kept: KeptFlight) -> list[int]:
+    """For each kept waypoint, the index of its lattice cell in `kept.cells`: its own, or
+    (a corner a polish or repair moved off the path) the nearest after the one before."""
+    cells = np.asarray(kept.cells, dtype=np.float64)
+    last = len(cells) - 1
+    on_path = {tuple(int(v) for v in c): k for k, c in enumerate(kept.cells)}
+    anchors = [0]
+    for w in kept.waypoint_cells[1:-1]:
+        k = on_path.get(tuple(int(v) for v in w))
+        if anchors[-1] >= last:
+            k = last
+        elif k is None or k <= anchors[-1]:
+            rest = cells[anchors[-1] + 1:]
+            k = anchors[-1] + 1 + int(np.argmin(np.sum((rest - w) ** 2, axis=1)))
+        anchors.append(k)
+    return anchors + [last]  # the goal
+
+
+def replan_flight(problem: Problem, speed: float | str) -> PlanResult | None:
+    """EcoFlight's plan for `problem` made from the kept flight of the same request key, or
+    None (nothing kept, or a corner cut left unresolved: plan as usual).
+
+    Parameters
+    ----------
+    problem : Problem, the asked one
+    speed : "auto" or the fixed cruise speed (m/s), as for `plan_ecoflight`
+
+    Raises
+    ------
+    NoPathError
+        The new start is not connected to the goal.
+    """
+    started = time.perf_counter()
+    key = flight_key(problem, speed)
+    kept = replan.kept_flight(key)
+    if kept is None:
+        return None
+    # No pocket check first (`Problem.check_pockets`): the goal's tree has reached the
+    # previous start, and a start shut in a pocket exhausts the race's forward search.
+    search = problem.full_search(kept.table)
+    speed_mps = kept.speed_mps if speed == "auto" else float(speed)
+    flight = rebuild_flight(problem, search.cells, kept, speed_mps)
+    if flight is None:  # the route's flight made whole, as a fresh plan makes it
+        flight = polish_flight(problem, flight_from_cells(problem, search.cells, speed_mps))
+    if speed == "auto":
+        flight = best_flown_speed(problem, flight)
+    if flight.unresolved.get("chords") or flight.unresolved.get("segments"):
+        return None  # the full plan widens the lattice (`planning.plan`)
+    replan.keep_flight(key, _kept(problem, flight, kept.table))
+    return make_result("ecoflight", problem, flight, expansions=search.expansions,
+                       started_s=started)
+
+
+def _kept(problem: Problem, flight: Flight, table: np.ndarray) -> KeptFlight:
+    waypoint_cells = np.column_stack(maps.enu_to_cell(problem.map, *flight.waypoints_m.T))
+    return KeptFlight(table, np.asarray(flight.cells, dtype=np.int64),
+                      np.asarray(waypoint_cells, dtype=np.int64), float(flight.speed_mps),
+                      dict(flight.unresolved))
+
+
+def remember(asked: Problem, speed: float | str, result: PlanResult, problem: Problem) -> None:
+    """Keep the flight of the plan just made (`result`, of `asked`, planned on `problem`:
+    `asked` or its widened problem) for the next replan (a no-op when not keeping).
+
+    Nothing is kept (and what was is dropped) for a widened plan: from further along, a
+    fresh plan may need no widening (past the tight turn), and it tries the asked lattice
+    first. Nor when the path is not among the request's kept searches
+    (`replan.request_searches`: the table it was searched with is kept with it).
+    """
+    key = flight_key(asked, speed)
+    cells = np.asarray(result.cells, dtype=np.int64)
+    table = None
+    if not (result.is_bound or len(result.waypoints_m) < 2 or problem is not asked):
+        table = next((t for occ, goal, t, c in reversed(replan.request_searches())
+                      if occ is problem.occ and goal == problem.goal_cell
+                      and c.shape == cells.shape and np.array_equal(c, cells)), None)
+    if table is None:
+        replan.keep_flight(key, None)
+        return
+    flight = Flight(cells, result.waypoints_m, float(result.cruise_speed_mps), result.energy_j,
+                    dict(result.unresolved), polished=True)
+    replan.keep_flight(key, _kept(problem, flight, table))
