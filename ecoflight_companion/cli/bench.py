@@ -15,11 +15,9 @@ from pathlib import Path
 
 from ecoflight_companion.bench.trial import RunConfig
 from ecoflight_companion.cli.common import ArgumentParser, require_extra, run
-from ecoflight_companion.energy import energy_model
+from ecoflight_companion.energy import MODELS, energy_model
 from ecoflight_companion.errors import InputError
 from ecoflight_companion.planning import ALGORITHMS, check_speed
-
-MODELS = ("paper", "rotorcraft")
 
 
 def _parse_list(text: str, option: str, parse) -> list:
@@ -118,7 +116,7 @@ def _main(argv: Sequence[str] | None) -> int:
         seed=args.seed, size=parse_size(args.size), resolution_m=args.resolution,
         clearance_m=args.clearance, margin_m=args.margin, algorithms=algorithms,
     )
-    models = MODELS if args.model == "both" else (args.model,)
+    models = tuple(MODELS) if args.model == "both" else (args.model,)
     densities = _parse_list(args.densities, "--densities (each in [0, 1))", _density)
     speeds = _parse_list(args.speeds, "--speeds (positive m/s or auto)", _speed)
     for model in models:  # refuse a speed outside the profile now, not in every trial

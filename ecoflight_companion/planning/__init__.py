@@ -130,7 +130,6 @@ def plan(
     if algorithm != "ecoflight":
         return _plan_on(problem, algorithm, speed, started)[0]
     # A replan to a goal planned to before: the kept flight's tail, a new head (`reuse`).
-    replan.start_request()
     result = reuse.replan_flight(problem, speed)
     if result is None:
         replan.start_request()

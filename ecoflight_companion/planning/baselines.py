@@ -46,8 +46,7 @@ from ecoflight_companion.planning.result import (
     PlanResult,
     best_flown_speed,
     flown_energy_j,
-    flight_at_best_speed,
-    flight_from_cells,
+    flight_at,
     make_result,
 )
 from ecoflight_companion.planning.clearance import segment_is_clear
@@ -124,19 +123,12 @@ def follow_line(problem: Problem, a, b, table: np.ndarray) -> tuple[np.ndarray, 
     return np.concatenate(path), spent
 
 
-def _flight_at(problem: Problem, cells: np.ndarray, speed: float | str, pinned=()) -> Flight:
-    """The flight of `cells` at the asked speed ("auto": the speed best for this path)."""
-    if speed == "auto":
-        return flight_at_best_speed(problem, cells, pinned=pinned)
-    return flight_from_cells(problem, cells, float(speed), pinned=pinned)
-
-
 def plan_shortest(problem: Problem, speed: float | str = "auto") -> PlanResult:
     """Plain shortest-distance A* over the whole grid (same core, a length table)."""
     started = time.perf_counter()
     problem.check_pockets()
     search = problem.full_search(problem.distance_table())
-    return make_result("shortest", problem, _flight_at(problem, search.cells, speed),
+    return make_result("shortest", problem, flight_at(problem, search.cells, speed),
                        expansions=search.expansions, started_s=started)
 
 
@@ -146,7 +138,7 @@ def plan_direct_astar(problem: Problem, speed: float | str = "auto") -> PlanResu
     problem.check_pockets()
     cells, spent = follow_line(problem, problem.start_cell, problem.goal_cell,
                                 problem.distance_table())
-    return make_result("direct_astar", problem, _flight_at(problem, cells, speed),
+    return make_result("direct_astar", problem, flight_at(problem, cells, speed),
                        expansions=spent, started_s=started)
 
 
@@ -161,7 +153,7 @@ def plan_rise_traverse(problem: Problem, speed: float | str = "auto") -> PlanRes
     rise = np.array([(sx, sy, z) for z in range(sz, top + step, step)], dtype=np.int64)
     cells, spent = follow_line(problem, rise[-1], goal, problem.distance_table(CLIMB_WEIGHT))
     path = np.concatenate([rise, cells[1:]])
-    flight = _flight_at(problem, path, speed, pinned=(len(rise) - 1,))
+    flight = flight_at(problem, path, speed, pinned=(len(rise) - 1,))
     return make_result("rise_traverse", problem, flight, expansions=spent, started_s=started)
 
 

@@ -40,8 +40,7 @@ from ecoflight_companion.planning.problem import GAP_TOLERANCE, Problem, gap_bou
 from ecoflight_companion.planning.result import (
     Flight,
     best_flown_speed,
-    flight_at_best_speed,
-    flight_from_cells,
+    flight_at,
     polish_flight,
 )
 from ecoflight_companion.planning.costs import edge_cost_table
@@ -155,9 +154,8 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str,
     route, spent = legs_route_at(problem, flight.speed_mps, legs)
     cells = route.cells
     flights = [best_flown_speed(problem, flight) if automatic else flight]
-    if not (cells.shape == flight.cells.shape and np.array_equal(cells, flight.cells)):
-        flights.append(flight_at_best_speed(problem, cells) if automatic
-                       else flight_from_cells(problem, cells, flight.speed_mps))
+    if not np.array_equal(cells, flight.cells):
+        flights.append(flight_at(problem, cells, speed if automatic else flight.speed_mps))
     best = min((polish_flight(problem, f) for f in flights), key=lambda f: f.energy_j)
     # the polish moved corners: the speed that flies them cheapest may have moved too
     return (best_flown_speed(problem, best) if automatic else best), spent

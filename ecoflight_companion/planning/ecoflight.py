@@ -70,12 +70,6 @@ SPEED_TOLERANCE_MPS = 0.05
 MAX_SPEED_ROUNDS = 4
 
 
-def _least_energy_path_flight(problem: Problem, speed_mps: float) -> tuple[Flight, int]:
-    """The flight of the least-energy lattice path at `speed_mps`, and the search's expansions."""
-    search = problem.full_search(problem.energy_table(speed_mps))
-    return flight_from_cells(problem, search.cells, speed_mps), search.expansions
-
-
 def speed_gap_bound(problem: Problem, cells: np.ndarray, searched_mps: float, least_j: float,
                     speed_mps: float) -> float:
     """How much more than the least lattice cost at `speed_mps` the path `cells` may cost

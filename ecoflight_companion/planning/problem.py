@@ -7,7 +7,6 @@ way (NoPathError: enclosed start, enclosed goal, or a ceiling too low).
 
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass, field, replace
 from typing import Sequence
 
@@ -29,9 +28,6 @@ POCKET_EXPANSIONS = 20_000
 #: A path whose certified gap (`gap_bound`) under a changed cost table is at most this is
 #: kept for that table without a new search (EcoFlight's speed rounds, its candidate).
 GAP_TOLERANCE = 1e-3
-# The kept trees (`replan.Kept`) are one cache shared by the process: full searches that
-# run at once on threads consult it one at a time (fresh searches need no lock).
-_KEPT_LOCK = threading.Lock()
 
 # code (dx+1)*9 + (dy+1)*3 + (dz+1) of a move -> its row in MOVES
 _MOVE_INDEX = np.full(27, -1, dtype=np.int64)
@@ -143,8 +139,7 @@ class Problem:
         tree answers (same cost, usually far fewer expansions on a replan). Safe to
         call from several threads at once (the compiled search releases the GIL).
         """
-        with _KEPT_LOCK:
-            result = replan.kept_search(self.occ, self.start_cell, self.goal_cell, table)
+        result = replan.kept_search(self.occ, self.start_cell, self.goal_cell, table)
         if result is None:
             result = lattice_search(self.occ, self.start_cell, self.goal_cell, table)
         if not result.found:

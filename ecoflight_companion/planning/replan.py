@@ -33,6 +33,7 @@ path came from.
 from __future__ import annotations
 
 import hashlib
+import threading
 import weakref
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -197,6 +198,7 @@ class GoalTree(ResumableSearch):
     def __init__(self, occ: maps.Occupancy, goal_cell, cost_table: np.ndarray) -> None:
         super().__init__(occ, goal_cell, cost_table, backward=True)
         self.forward_won = False  # the last `race` was won by the forward search
+        self.lock = threading.Lock()  # one search grows it at a time (`kept_search`)
 
     def path_from(self, start_cell) -> SearchResult:
         """Least-cost path from `start_cell` to the goal (cells start first), as a search
@@ -340,6 +342,7 @@ class Kept:
 
 
 _KEPT: Kept | None = None
+_LOCK = threading.Lock()
 
 
 def keep_searches(max_mb: float = 512.0) -> None:
@@ -399,10 +402,16 @@ def kept_search(occ: maps.Occupancy, start_cell, goal_cell,
     """The least-cost path from the kept tree of (occ, goal, table), or None when not keeping."""
     if _KEPT is None:
         return None
-    result = race(_KEPT.tree(occ, goal_cell, table), start_cell)
-    _KEPT.trim()
-    _KEPT.searched.append((occ, tuple(int(v) for v in goal_cell), table, result.cells))
-    del _KEPT.searched[:-_MAX_SEARCHED]
+    # Searches on threads (EcoFlight's first two) share the cache, not their trees: the
+    # cache is locked for its bookkeeping only, a tree while it grows.
+    with _LOCK:
+        tree = _KEPT.tree(occ, goal_cell, table)
+    with tree.lock:
+        result = race(tree, start_cell)
+    with _LOCK:
+        _KEPT.trim()
+        _KEPT.searched.append((occ, tuple(int(v) for v in goal_cell), table, result.cells))
+        del _KEPT.searched[:-_MAX_SEARCHED]
     return result
 
 

@@ -345,6 +345,14 @@ def flight_at_best_speed(problem: Problem, cells: np.ndarray, *,
     return best_flown_speed(problem, min(first, second, key=lambda f: f.energy_j))
 
 
+
+def flight_at(problem: Problem, cells: np.ndarray, speed: float | str, *,
+              pinned: Sequence[int] = ()) -> Flight:
+    """The flight of `cells` at the asked speed ("auto": the speed best for this path)."""
+    if speed == "auto":
+        return flight_at_best_speed(problem, cells, pinned=pinned)
+    return flight_from_cells(problem, cells, float(speed), pinned=pinned)
+
 def best_flown_speed(problem: Problem, flight: Flight) -> Flight:
     """`flight` at the cruise speed that makes its `flown` energy least (same waypoints).
 
