@@ -18,7 +18,7 @@ from ecoflight_companion.errors import NoPathError, PlanInputError
 from ecoflight_companion.planning.lattice import MOVES, move_vectors_m
 from ecoflight_companion.planning import replan
 from ecoflight_companion.planning.astar import lattice_search
-from ecoflight_companion.planning.clearance import Keepout
+from ecoflight_companion.planning.clearance import Keepout, keepout
 from ecoflight_companion.planning.corners import ACCEPTANCE_RADIUS_M
 from ecoflight_companion.planning.costs import edge_cost_table
 
@@ -120,6 +120,15 @@ class Problem:
         """Voxel centres of cells [N, 3] as ENU metres, float64 [N, 3]."""
         cells = np.asarray(cells)
         return np.column_stack(maps.cell_to_enu(self.map, cells[:, 0], cells[:, 1], cells[:, 2]))
+
+    def to_cells(self, points_m: np.ndarray) -> np.ndarray:
+        """The voxels holding ENU points [N, 3] (the inverse of `to_metres`), int64 [N, 3]."""
+        return np.column_stack(maps.enu_to_cell(self.map, *np.asarray(points_m).T))
+
+    @property
+    def keepout_rule(self) -> Keepout:
+        """The distance rule flights keep: `keepout`, or made from the map when not given."""
+        return self.keepout or keepout(self.map, self.clearance_m, self.margin_m)
 
     def energy_table(self, speed_mps: float) -> np.ndarray:
         """Energy (J) per move at this cruise speed: [26] or [nz, 26]."""

@@ -31,9 +31,7 @@ from scipy.optimize import minimize_scalar
 from ecoflight_companion.energy import EnergyModel, Wind, path_best_speed_mps
 from ecoflight_companion.energy.flight_model import mission_flight
 from ecoflight_companion.planning.problem import Problem, path_cost
-from ecoflight_companion import maps
 from ecoflight_companion.energy.vehicle_limits import profile_limits
-from ecoflight_companion.planning.clearance import keepout
 from ecoflight_companion.planning.refine import refine_waypoints
 from ecoflight_companion.planning.waypoints import flight_cells
 
@@ -294,7 +292,7 @@ def flight_from_cells(problem: Problem, cells: np.ndarray, speed_mps: float, *,
     needs them moved; `polish_flight` (which `make_result` applies) does the rest.
     """
     cells, pinned = with_leads(problem, cells, pinned)
-    rule = problem.keepout or keepout(problem.map, problem.clearance_m, problem.margin_m)
+    rule = problem.keepout_rule
     made = flight_cells(cells, problem.asked_occ, rule, _path_energy(problem, speed_mps),
                         problem.to_metres, pinned=pinned,
                         acceptance_radius_m=problem.acceptance_radius_m,
@@ -312,8 +310,8 @@ def polish_flight(problem: Problem, flight: Flight) -> Flight:
     if flight.polished or len(flight.waypoints_m) <= 2:
         return flight
     speed = flight.speed_mps
-    rule = problem.keepout or keepout(problem.map, problem.clearance_m, problem.margin_m)
-    cells = np.column_stack(maps.enu_to_cell(problem.map, *flight.waypoints_m.T))
+    rule = problem.keepout_rule
+    cells = problem.to_cells(flight.waypoints_m)
     made = refine_waypoints(cells, problem.asked_occ, rule, _path_energy(problem, speed),
                             problem.to_metres, pinned_cells=flight.pinned_cells,
                             acceptance_radius_m=problem.acceptance_radius_m,

@@ -43,9 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ecoflight_companion import maps
 from ecoflight_companion.planning import replan
-from ecoflight_companion.planning.clearance import keepout
 from ecoflight_companion.planning.problem import Problem
 from ecoflight_companion.planning.refine import refine_waypoints
 from ecoflight_companion.planning.result import (
@@ -134,7 +132,7 @@ def rebuild_flight(problem: Problem, cells: np.ndarray, kept: KeptFlight,
     end = i + anchors[tail] - j
     head = np.ascontiguousarray(cells[:end + 1], dtype=np.int64)
     energy_j = _path_energy(problem, speed_mps)
-    rule = problem.keepout or keepout(problem.map, problem.clearance_m, problem.margin_m)
+    rule = problem.keepout_rule
     keep = simplify(head, problem.occ, energy_j, problem.to_metres, keepout=rule)
     # the head ends at the kept waypoint itself (off the path, if a polish moved it); the
     # segment to it is judged with the rest (`Waypoints.unresolved["segments"]`)
@@ -207,7 +205,7 @@ def replan_flight(problem: Problem, speed: float | str) -> PlanResult | None:
 
 
 def _kept(problem: Problem, flight: Flight, table: np.ndarray) -> KeptFlight:
-    waypoint_cells = np.column_stack(maps.enu_to_cell(problem.map, *flight.waypoints_m.T))
+    waypoint_cells = problem.to_cells(flight.waypoints_m)
     return KeptFlight(table, np.asarray(flight.cells, dtype=np.int64),
                       np.asarray(waypoint_cells, dtype=np.int64), float(flight.speed_mps),
                       dict(flight.unresolved))
