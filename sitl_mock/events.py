@@ -11,8 +11,8 @@ class Events:
     landing_item: the LAND/RTL item completed by touching down, if any.
     started: items begun (ArduPilot announces each: "Mission: 3 WP").
     current: the mission item now in force, if it changed.
-    took_off / touchdown / landed: the vehicle left the ground, touched it, was
-        declared landed by the land detector.
+    took_off / landed: the vehicle left the ground, was declared landed by the land
+        detector.
     disarmed: why the vehicle disarmed itself ("landed", "preflight"), or None.
     mission_done: the mission ran to its end.
 
@@ -29,7 +29,6 @@ class Events:
     started: list[int] = field(default_factory=list)
     current: int | None = None
     took_off: bool = False
-    touchdown: bool = False
     landed: bool = False
     disarmed: str | None = None
     mission_done: bool = False

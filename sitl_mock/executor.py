@@ -18,7 +18,7 @@ import pymap3d
 
 from sitl_mock.events import Events
 from sitl_mock.flavours import NAV_COMMANDS
-from sitl_mock.flight import DEFAULT_TAKEOFF_M, Flight, Guide
+from sitl_mock.flight import Flight, Guide, default_takeoff_m
 from sitl_mock.plans import Item
 from sitl_mock.rules import FlightRules
 
@@ -181,8 +181,7 @@ class MissionExecutor:
         if item.frame in (0, 5):  # GLOBAL(_INT): AMSL
             return float(item.z) - self.home[2]
         if item.command == _TAKEOFF and item.z <= 0:
-            takeoff = self.rules.params.get("MIS_TAKEOFF_ALT")
-            return takeoff if takeoff else DEFAULT_TAKEOFF_M
+            return default_takeoff_m(self.rules.params)
         return float(item.z)  # relative or terrain (flat ground): above home
 
     def _point_m(self, item: Item) -> np.ndarray:

@@ -139,11 +139,6 @@ class FaultyLink:
         self.stats.received += len(due)
         return due
 
-    def next_due_s(self) -> float | None:
-        """Monotonic time of the next delayed datagram (either way), or None."""
-        heads = [queue[0].due for queue in self._pending.values() if queue]
-        return min(heads) if heads else None
-
     def _admit(self, data: bytes, address: Address, inbound: bool) -> None:
         key = (inbound, _message_id(data))
         rng = self._rng.get(key)

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sitl_mock.params import ParamStore
 from sitl_mock.rules import FlightRules
 
 DEFAULT_TAKEOFF_M = 2.5  # PX4 MIS_TAKEOFF_ALT default: a take-off with no altitude
@@ -29,6 +30,12 @@ GROUND, TAKING_OFF, AIRBORNE, LANDING, TOUCHDOWN = (
     "ground", "takeoff", "air", "landing", "touchdown")
 _FLYING = (TAKING_OFF, AIRBORNE, LANDING)
 _STOPPED_MPS = 1.0  # a stop-point is reached once within its radius and this slow
+
+
+def default_takeoff_m(params: ParamStore) -> float:
+    """A take-off's altitude when none is given: MIS_TAKEOFF_ALT where the vehicle has it
+    (PX4) and it is non-zero, else DEFAULT_TAKEOFF_M."""
+    return params.get("MIS_TAKEOFF_ALT") or DEFAULT_TAKEOFF_M
 
 
 @dataclass
@@ -47,6 +54,11 @@ class Guide:
     leg_start: np.ndarray | None = None
     stage: str = ""
     cruise_mps: float | None = None  # a speed of its own (RTL flies the default cruise)
+
+    @property
+    def landing(self) -> bool:
+        """Descending to land: a LAND, or an RTL in its land stage."""
+        return self.kind == "land" or self.kind == "rtl" and self.stage == "land"
 
 
 class Flight:
@@ -103,7 +115,7 @@ class Flight:
         self.guide = guide
         if not self.flying or guide is None:
             return
-        if guide.kind == "land" or guide.kind == "rtl" and guide.stage == "land":
+        if guide.landing:
             self.phase = LANDING
         elif guide.kind == "takeoff":
             self.phase = TAKING_OFF
@@ -176,7 +188,7 @@ class Flight:
         g = self.guide
         if g is None:
             return np.zeros(3)
-        if g.kind == "land" or g.kind == "rtl" and g.stage == "land":
+        if g.landing:
             return self._descend(g, dt_s)
         if g.kind == "takeoff":
             return self._toward(g.target, 0.0, dt_s, climb_mps=self.rules.takeoff_climb_mps())
@@ -261,5 +273,5 @@ class Flight:
         return inside and float(np.linalg.norm(self.velocity_mps)) <= _STOPPED_MPS
 
 
-__all__ = ["Flight", "Guide", "DEFAULT_TAKEOFF_M", "LANDED_M", "GROUND", "TAKING_OFF",
-           "AIRBORNE", "LANDING", "TOUCHDOWN"]
+__all__ = ["Flight", "Guide", "DEFAULT_TAKEOFF_M", "default_takeoff_m", "LANDED_M", "GROUND",
+           "TAKING_OFF", "AIRBORNE", "LANDING", "TOUCHDOWN"]

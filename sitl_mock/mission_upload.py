@@ -74,7 +74,6 @@ class UploadReceiver:
         self.alter_next_upload_z_m: float | None = None
         self.stalled = False
         self.rerequests = 0
-        self.uploads_completed = 0
 
     def busy(self, mission_type: int) -> bool:
         """An upload is under way that blocks this request: ArduPilot locks the one mission
@@ -193,7 +192,6 @@ class UploadReceiver:
             self.plans.by_type[upload.mission_type] = list(upload.received)
         self.upload = None
         self._last_completed = upload
-        self.uploads_completed += 1
         self.alter_next_upload_z_m = None
         self.replies.ack(partner, mavlink.MAV_MISSION_ACCEPTED, upload.mission_type)
         self.plans.completed(upload.mission_type, upload.count)

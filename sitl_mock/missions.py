@@ -103,8 +103,7 @@ class MissionServer:
         """MISSION_SET_CURRENT: True (and the current item moved) if seq exists."""
         total = len(self.items())
         if not 0 <= seq < total:
-            self.emit(self.mav.statustext_encode(
-                mavlink.MAV_SEVERITY_WARNING, f"mission: no item {seq} (have {total})".encode()))
+            self.replies.say(f"mission: no item {seq} (have {total})".encode())
             return False
         self.current_seq = seq
         return True
@@ -133,28 +132,34 @@ class MissionServer:
         """Run the upload's timers (see `UploadReceiver.tick`)."""
         self.receiver.tick(now_s)
 
-    def _on_request_list(self, mission_type: int, partner: tuple[int, int]) -> None:
+    def _refused(self, mission_type: int, partner: tuple[int, int], px4_text: bytes,
+                 ardupilot_result: int) -> bool:
+        """Refuse a download or clear (True) while an upload blocks it, PX4 saying `px4_text`
+        in a STATUSTEXT and ArduPilot acking `ardupilot_result`, or of an unknown mission
+        type (ack UNSUPPORTED)."""
         if self.receiver.busy(mission_type):
-            if self.flavour.atomic_upload:  # PX4 ignores it, and says so
-                self.replies.say(b"Mission download request ignored, already active")
+            if self.flavour.atomic_upload:
+                self.replies.say(px4_text)
             else:
-                self.replies.ack(partner, mavlink.MAV_MISSION_DENIED, mission_type)
-            return
+                self.replies.ack(partner, ardupilot_result, mission_type)
+            return True
         if mission_type not in self.plans.by_type:
             self.replies.ack(partner, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)
+            return True
+        return False
+
+    def _on_request_list(self, mission_type: int, partner: tuple[int, int]) -> None:
+        # PX4 ignores it while busy, and says so
+        if self._refused(mission_type, partner,
+                         b"Mission download request ignored, already active",
+                         mavlink.MAV_MISSION_DENIED):
             return
         self.emit(self.mav.mission_count_encode(
             partner[0], partner[1], len(self.items(mission_type)), mission_type))
 
     def _on_request(self, seq: int, mission_type: int, partner: tuple[int, int]) -> None:
-        if self.receiver.busy(mission_type):
-            if self.flavour.atomic_upload:
-                self.replies.say(b"WPM: REJ. CMD: Busy")
-            else:
-                self.replies.ack(partner, mavlink.MAV_MISSION_DENIED, mission_type)
-            return
-        if mission_type not in self.plans.by_type:
-            self.replies.ack(partner, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)
+        if self._refused(mission_type, partner, b"WPM: REJ. CMD: Busy",
+                         mavlink.MAV_MISSION_DENIED):
             return
         items = self.items(mission_type)
         if not 0 <= seq < len(items):
@@ -166,14 +171,10 @@ class MissionServer:
             i.param1, i.param2, i.param3, i.param4, i.x, i.y, i.z, i.mission_type))
 
     def _on_clear(self, mission_type: int, partner: tuple[int, int]) -> None:
-        if self.receiver.busy(mission_type):
-            if self.flavour.atomic_upload:  # PX4 ignores it, and says so
-                self.replies.say(b"WPM: IGN CLEAR CMD: Busy")
-            else:  # MissionItemProtocol::handle_mission_clear_all
-                self.replies.ack(partner, mavlink.MAV_MISSION_ERROR, mission_type)
-            return
-        if mission_type not in self.plans.by_type:
-            self.replies.ack(partner, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)
+        # PX4 ignores it while busy, and says so; ArduPilot's result as in
+        # MissionItemProtocol::handle_mission_clear_all
+        if self._refused(mission_type, partner, b"WPM: IGN CLEAR CMD: Busy",
+                         mavlink.MAV_MISSION_ERROR):
             return
         if (self.flavour.name == "ardupilot" and self.executing() is not None
                 and mission_type == mavlink.MAV_MISSION_TYPE_MISSION):

@@ -13,7 +13,7 @@ what was seen on each).
 from pymavlink.dialects.v20 import common as mavlink
 
 from sitl_mock.flavours import GUIDED, HOLD, LAND, MISSION, NAV_COMMANDS, RTL, TAKEOFF, Flavour
-from sitl_mock.flight import DEFAULT_TAKEOFF_M
+from sitl_mock.flight import default_takeoff_m
 from sitl_mock.missions import MissionServer
 from sitl_mock.params import ParamStore
 from sitl_mock.readiness import Readiness
@@ -63,7 +63,7 @@ class Modes:
         elif mode == TAKEOFF:
             if not v.armed:
                 return mavlink.MAV_RESULT_DENIED
-            v.takeoff(self.params.get("MIS_TAKEOFF_ALT") or DEFAULT_TAKEOFF_M)
+            v.takeoff(default_takeoff_m(self.params))
         else:
             if self.flavour.name == "ardupilot" and v.armed and mode in _AP_POSITION_MODES \
                     and not self.readiness.ekf_ready():

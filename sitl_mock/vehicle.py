@@ -236,7 +236,6 @@ class Vehicle:
                 return events
         if flight.move(dt_s):
             self._touchdown_s = self.time_s
-            events.touchdown = True
             return events
         self.battery.energy_used_j += self.power_draw_w * dt_s
         self._progress(dt_s, events)
