@@ -21,10 +21,37 @@ URL_SCHEMES = ("udpin", "udpout", "tcpin", "tcpout", "serial", "serial_flowcontr
                "udp", "tcp")
 
 
+def clip(text: str) -> str:
+    """`text` for a one-sentence message: as it is up to 60 characters, else its first 40
+    and its length.
+
+    Example
+    -------
+    >>> clip("x" * 60) == "x" * 60, clip("1" * 61)
+    (True, '1111111111111111111111111111111111111111... (61 characters)')
+    """
+    return text if len(text) <= 60 else f"{text[:40]}... ({len(text)} characters)"
+
+
 def shown(value: object) -> str:
     """A value for a one-sentence message: its repr, cut short (a 400-digit argument)."""
-    text = repr(value)
-    return text if len(text) <= 60 else f"{text[:40]}... ({len(text)} characters)"
+    return clip(repr(value))
+
+
+def is_number(value: object) -> bool:
+    """A JSON number (not a boolean) that is finite and has a float.
+
+    Example
+    -------
+    >>> is_number(1), is_number(True), is_number(float("inf")), is_number(10**400)
+    (True, False, False, False)
+    """
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:  # an integer too large for a float
+        return False
 
 
 def check_range(value: float, option: str, what: str, low: float, high: float, *,

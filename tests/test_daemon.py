@@ -37,7 +37,7 @@ from ecoflight_companion.atomic_file import write_json_atomic
 from ecoflight_companion.service.state import StateDir
 from ecoflight_companion.energy import default_profile, shipped_profile_path
 from ecoflight_companion.errors import InputError
-from ecoflight_companion.vehicle.mission_item import MissionItem
+from ecoflight_companion.vehicle.mission_item import MissionItem, items_to_json, mav, mission_item
 from ecoflight_companion.vehicle.mission_files import parse_plan
 from ecoflight_companion.energy.vehicle_limits import PX4_PARAMS
 from sitl_mock import DEFAULT_HOME, MockAutopilot, free_udp_port
@@ -245,6 +245,22 @@ def test_state_dir_writes_atomically_reloads_and_never_reuses_ids(tmp_path):
     write_json_atomic(tmp_path / "goals" / "g000009.json", {"not": "a goal"})
     with pytest.raises(InputError, match="g000009.json is not a GoalRecord"):
         StateDir(tmp_path).load_goals()
+
+
+def test_a_stored_item_field_of_400_digits_is_unreadable_not_a_crash(tmp_path):
+    state = StateDir(tmp_path)
+    item = items_to_json([mission_item(mav.MAV_CMD_NAV_WAYPOINT, frame=6, x=473977420,
+                                       y=85455940, z=30.0)])[0]
+    item["x"] = 10**400  # a float overflows on it: it is no coordinate
+    write_json_atomic(state.missions_dir / "m000001.json", {
+        "id": "m000001", "goal_id": "g000001", "flavour": "px4",
+        "home": list(DEFAULT_HOME), "goal_m": [1.0, 2.0, 3.0], "start_m": [20.0, 20.0, 3.0],
+        "waypoints_m": [], "items": [item], "summary": {}, "plan": {},
+        "status": "verified"})
+    record = StateDir(tmp_path).load_missions()["m000001"]
+    assert record.status == "unreadable" and record.items == []
+    assert "item 0 has x 1000000000000000000000000000000000000000... (401 characters), " \
+           "not a number" in record.error, record.error
 
 
 # ---------------------------------------------------------------- against the mock

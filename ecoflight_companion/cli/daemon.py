@@ -55,7 +55,7 @@ from ecoflight_companion.cli.common import (
     run,
 
 )
-from ecoflight_companion.energy import default_profile, load_profile
+from ecoflight_companion.energy.profile import load_profile_or_default
 from ecoflight_companion.errors import InputError
 from ecoflight_companion.service.api import make_app
 from ecoflight_companion.service.context import (
@@ -208,7 +208,7 @@ def _main(argv: Sequence[str] | None) -> int:
     check_range(args.keep_searches, "--keep-searches", "MB", 0.0, MAX_KEEP_SEARCHES_MB)
     check_url(args.connect)
     wind = tuple(parse_floats(args.wind, "--wind", 2))
-    check_wind(wind, default_profile() if args.profile is None else load_profile(args.profile))
+    check_wind(wind, load_profile_or_default(args.profile))
     config = Config(url=args.connect, map_path=Path(args.map),
                     state_dir=Path(args.state_dir).expanduser(),
                     profile_path=None if args.profile is None else Path(args.profile),

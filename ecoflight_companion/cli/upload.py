@@ -32,7 +32,8 @@ from ecoflight_companion.cli.common import (
     parse_triple,
     run,
 )
-from ecoflight_companion.energy import default_profile, energy_model, load_profile
+from ecoflight_companion.energy import energy_model
+from ecoflight_companion.energy.profile import load_profile_or_default
 from ecoflight_companion.errors import MapError, MissionError, PlanInputError
 from ecoflight_companion.vehicle.link import DEFAULT_URL
 from ecoflight_companion.vehicle.mission import ENDINGS
@@ -166,8 +167,7 @@ def check_request(request: UploadRequest, *, overwrite: bool = False) -> None:
     if obstacle_map.origin is None:
         raise MapError(f"{request.map_path}: the map has no 'origin' (lat_deg, lon_deg, "
                        "alt_amsl_m), so it can be planned on but not flown; add one.")
-    profile = (default_profile() if request.profile_path is None
-               else load_profile(request.profile_path))
+    profile = load_profile_or_default(request.profile_path)
     check_wind(request.wind, profile)
     model = energy_model("rotorcraft", profile)
     check_speed(request.speed, model)

@@ -9,6 +9,7 @@ from dataclasses import asdict, dataclass
 from importlib import resources
 from pathlib import Path
 
+from ecoflight_companion.checks import clip
 from ecoflight_companion.errors import ProfileError
 
 
@@ -87,7 +88,7 @@ def _shown(value: object) -> str:
         text = repr(value)
     except ValueError:  # an integer past Python's 4300-digit conversion limit
         text = "<an integer of more than 4300 digits>"
-    return text if len(text) <= 60 else f"{text[:40]}... ({len(text)} characters)"
+    return clip(text)
 
 
 def _checked(values: dict, source: str) -> dict:
@@ -256,3 +257,14 @@ def load_profile(path: str | Path) -> DroneProfile:
 def default_profile() -> DroneProfile:
     """The shipped profile of an Iris-class quadrotor (profiles/iris.toml)."""
     return load_profile(shipped_profile_path("iris"))
+
+
+def load_profile_or_default(path: str | Path | None) -> DroneProfile:
+    """The profile in `path` (`load_profile`), or `default_profile` when it is None.
+
+    Example
+    -------
+    >>> load_profile_or_default(None) == default_profile()
+    True
+    """
+    return default_profile() if path is None else load_profile(path)

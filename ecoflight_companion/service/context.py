@@ -75,7 +75,6 @@ class VehicleView:
     #: up, url, flavour, connects, drops, last_error: as GET /v1/status shows it.
     link_status: dict = field(init=False)
     home: tuple[float, float, float] | None = None
-    position: tuple[float, float, float, float] | None = None  # lat, lon, alt AMSL, alt rel
     battery: Battery | None = None
     progress: tuple[int, int] | None = None  # current item, total
     flight: FlightState | None = None  # armed, landed, speeds
@@ -86,12 +85,19 @@ class VehicleView:
         self.link_status = {"up": False, "url": self.url, "flavour": None, "connects": 0,
                             "drops": 0, "last_error": None}
 
+    @property
+    def position(self) -> tuple[float, float, float, float] | None:
+        """(lat, lon, alt AMSL, alt rel) from `flight`, None while it is unknown."""
+        if self.flight is None:
+            return None
+        return (*self.flight.position, self.flight.relative_alt_m)
+
     def forget(self) -> None:
         """The link is gone: what it said is unknown until the next one says otherwise
         (home stays: it does not move)."""
         self.link = None
         self.link_status.update(up=False)
-        self.position = self.battery = self.progress = self.mission = self.flight = None
+        self.battery = self.progress = self.mission = self.flight = None
 
     def require_link(self) -> Link:
         """The link, or LinkError saying it is down."""

@@ -27,7 +27,8 @@ import os
 
 from ecoflight_companion import maps
 from ecoflight_companion.checks import check_keepout
-from ecoflight_companion.energy import default_profile, energy_model, load_profile
+from ecoflight_companion.energy import energy_model
+from ecoflight_companion.energy.profile import load_profile_or_default
 from ecoflight_companion.errors import InputError, MapError
 from ecoflight_companion.service.api import GoalRequest
 from ecoflight_companion.service.context import Config, Context, VehicleView
@@ -83,8 +84,7 @@ class Service:
     def __init__(self, config: Config) -> None:
         obstacle_map = load_flyable_map(config.map_path)
         check_keepout(obstacle_map, config.clearance_m, config.margin_m)
-        profile = (default_profile() if config.profile_path is None
-                   else load_profile(config.profile_path))
+        profile = load_profile_or_default(config.profile_path)
         self.context = Context(config=config, map=obstacle_map, profile=profile,
                                model=energy_model("rotorcraft", profile),
                                ledger=Ledger(StateDir(config.state_dir)),

@@ -39,24 +39,28 @@ from ecoflight_companion.service.context import Context
 from ecoflight_companion.service.state import MissionRecord
 from ecoflight_companion.vehicle import link
 from ecoflight_companion.vehicle.mission import mav
+from ecoflight_companion.vehicle.mission_item import RELATIVE_FRAMES, items_from_json
 
 _PATH_COMMANDS = (mav.MAV_CMD_NAV_WAYPOINT, mav.MAV_CMD_NAV_LOITER_UNLIM, mav.MAV_CMD_NAV_LAND)
-_RELATIVE_FRAMES = (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 _log = logging.getLogger("ecoflight.daemon")
 
 
 def remaining_path_m(obstacle_map: maps.ObstacleMap, record: MissionRecord, current: int,
-                     position_m: Sequence[float]) -> np.ndarray:
+                     position_m: Sequence[float], ground_m: float | None = None) -> np.ndarray:
     """The polyline still to fly: from `position_m` (ENU) through the positional
     items from `current` on (waypoints, loiters, land), in the map's ENU metres
-    (heights relative to home, as the items carry them: `vehicle_position.height_m`)."""
+    (heights relative to home, as the items carry them: `vehicle_position.height_m`;
+    `ground_m` is `vehicle_position.home_ground_m` of the record's home, computed here
+    when not given)."""
     home = tuple(record.home)
+    if ground_m is None:
+        ground_m = vehicle_position.home_ground_m(obstacle_map, home)
     points = [list(position_m)]
-    for item in record.mission_items()[current:]:
-        if item.command in _PATH_COMMANDS and item.frame in _RELATIVE_FRAMES and (
+    for item in items_from_json(record.items[current:]):
+        if item.command in _PATH_COMMANDS and item.frame in RELATIVE_FRAMES and (
                 item.x or item.y):
             x, y, _ = maps.geodetic_to_enu(obstacle_map, item.x / 1e7, item.y / 1e7, home[2])
-            points.append((x, y, vehicle_position.height_m(obstacle_map, home, item.z)))
+            points.append((x, y, ground_m + item.z))
     return np.asarray(points, dtype=np.float64)
 
 
@@ -168,14 +172,15 @@ class FlightWatch:
         if charge is None or view.position is None:
             return None
         x, y, _ = maps.geodetic_to_enu(context.map, *view.position[:3])
-        position_m = (x, y, vehicle_position.height_m(context.map, tuple(record.home), view.position[3]))
-        path_m = remaining_path_m(context.map, record, current, position_m)
+        ground_m = vehicle_position.home_ground_m(context.map, tuple(record.home))
+        position_m = (x, y, ground_m + view.position[3])
+        path_m = remaining_path_m(context.map, record, current, position_m, ground_m)
         if len(path_m) < 2:
             return None
         speed = record.summary.get("cruise_speed_mps") or context.profile.max_speed_mps
         known = record.summary.get("vehicle_limits")
         limits = profile_limits(context.profile) if not known else VehicleLimits(**known)
-        lands = record.mission_items()[-1].command == mav.MAV_CMD_NAV_LAND
+        lands = int(record.items[-1]["command"]) == mav.MAV_CMD_NAV_LAND
         # As the vehicle will fly it (flight_model): the legs, then the landing if any.
         energy_j = mission_flight(path_m[:-1] if lands else path_m, speed, limits,
                                   context.model, context.config.wind_mps,

@@ -32,7 +32,7 @@ from ecoflight_companion.energy.vehicle_limits import (
     vehicle_limits,
 )
 from ecoflight_companion.errors import NoPathError
-from ecoflight_companion.planning import PlanResult, plan
+from ecoflight_companion.planning import PlanResult, plan, replan
 from ecoflight_companion.service.upload_request import UploadRequest
 from ecoflight_companion.service.vehicle_position import start_from_vehicle
 from ecoflight_companion.vehicle import link
@@ -109,8 +109,7 @@ def prepare(obstacle_map: maps.ObstacleMap, profile: DroneProfile,
                         "planned at that speed")
         speed = limits.max_speed_mps
     if request.start_m is None:
-        occ = maps.occupancy(obstacle_map, clearance_m=request.clearance_m,
-                             margin_m=request.margin_m)
+        occ = replan.kept_occupancy(obstacle_map, request.clearance_m, request.margin_m)
         start_m, on_ground = start_from_vehicle(obstacle_map, occ, state)
     else:
         start_m, on_ground = request.start_m, state.on_ground

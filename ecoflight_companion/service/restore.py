@@ -26,6 +26,7 @@ from ecoflight_companion.service.upload_request import (
 from ecoflight_companion.vehicle import link
 from ecoflight_companion.vehicle.mission_transfer import compare_missions
 from ecoflight_companion.vehicle.mission import Mission, MissionItem, resequence
+from ecoflight_companion.vehicle.mission_item import first_flown_seq
 from ecoflight_companion.vehicle.upload_intent import (
     clear_intent,
     intent_path,
@@ -226,7 +227,7 @@ async def _put_previous_back(vehicle: link.Link, previous: Sequence[MissionItem]
                             "answer had been lost)")
     if holds(new, held):
         return "new", "the vehicle holds the new mission whole"
-    if len(held) <= (1 if flavour == "ardupilot" else 0):  # ArduPilot's item 0 is home
+    if len(held) <= first_flown_seq(flavour):  # ArduPilot's item 0 is home
         return "cleared", f"{said}; the vehicle holds no mission"
     neither = "neither the previous nor the new mission whole (a MIX of the two)"
     try:
@@ -235,7 +236,7 @@ async def _put_previous_back(vehicle: link.Link, previous: Sequence[MissionItem]
             step_s, budget_s=max(last_deadline - loop.time(), 0.5))
     except LinkError:
         held = None
-    if held is not None and len(held) <= (1 if flavour == "ardupilot" else 0):
+    if held is not None and len(held) <= first_flown_seq(flavour):
         return "cleared", (f"{said}; the vehicle held {neither}, so it was cleared rather "
                            f"than left to fly")
     return "mixed", (f"{said}; the vehicle holds {neither}, which could not be cleared "

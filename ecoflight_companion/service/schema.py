@@ -17,11 +17,11 @@ integer has none). This module holds no HTTP and no physics.
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from ecoflight_companion.checks import clip, is_number
 from ecoflight_companion.errors import InputError
 
 
@@ -42,23 +42,7 @@ def shown(value: object) -> str:
         text = repr(value) if isinstance(value, str) else json.dumps(value)
     except (ValueError, TypeError, RecursionError):
         text = repr(type(value).__name__)
-    return text if len(text) <= 60 else f"{text[:40]}... ({len(text)} characters)"
-
-
-def is_number(value: object) -> bool:
-    """A JSON number (not a boolean) that is finite and has a float.
-
-    Example
-    -------
-    >>> is_number(1), is_number(True), is_number(float("inf")), is_number(10**400)
-    (True, False, False, False)
-    """
-    if not isinstance(value, (int, float)) or isinstance(value, bool):
-        return False
-    try:
-        return math.isfinite(float(value))
-    except OverflowError:  # an integer too large for a float
-        return False
+    return clip(text)
 
 
 def _refuse(name: str, value: object, expected: str) -> BadRequest:

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 import re
 from collections.abc import Sequence
@@ -27,10 +26,10 @@ from dataclasses import asdict, dataclass, field, fields
 from datetime import datetime, timezone
 from pathlib import Path
 
-from ecoflight_companion.checks import shown
+from ecoflight_companion.checks import is_number, shown
 from ecoflight_companion.atomic_file import write_json_atomic
 from ecoflight_companion.errors import InputError
-from ecoflight_companion.vehicle.mission_item import MISSION_ITEM_FIELDS, MissionItem
+from ecoflight_companion.vehicle.mission_item import MISSION_ITEM_FIELDS, MissionItem, items_from_json
 
 GOAL_STATES = ("accepted", "planning", "verified", "rejected", "failed", "interrupted")
 #: "unreadable": a record whose stored items are malformed (`StateDir.load_missions`);
@@ -89,8 +88,7 @@ class MissionRecord:
 
     def mission_items(self) -> list[MissionItem]:
         """The items as MissionItem (NaN params were stored as null)."""
-        return [MissionItem(**{k: (math.nan if d[k] is None else d[k])
-                               for k in MISSION_ITEM_FIELDS}) for d in self.items]
+        return items_from_json(self.items)
 
 
 def items_problem(items: object) -> str | None:
@@ -107,8 +105,7 @@ def items_problem(items: object) -> str | None:
             value = item[key]
             nullable = key.startswith("param")
             if not ((value is None and nullable) or (
-                    isinstance(value, (int, float)) and not isinstance(value, bool)
-                    and math.isfinite(value) and abs(value) < 2**53)):
+                    is_number(value) and abs(value) < 2**53)):
                 return f"item {index} has {key} {shown(value)}, not a number"
     return None
 

@@ -95,7 +95,6 @@ class LinkSupervisor:
                 if not await vehicle.is_connected():
                     raise LinkError(f"no heartbeat from {config.url}.")
                 view.flight = await vehicle.flight_state(timeout_s=2.0)
-                view.position = (*view.flight.position, view.flight.relative_alt_m)
                 view.battery = await vehicle.battery(timeout_s=2.0)
                 view.progress = await vehicle.flight.mission_progress(timeout_s=2.0)
                 silent = 0

@@ -46,10 +46,9 @@ from ecoflight_companion.energy import (
     BatteryReport,
     DroneProfile,
     battery_check,
-    default_profile,
     energy_model,
-    load_profile,
 )
+from ecoflight_companion.energy.profile import load_profile_or_default
 from ecoflight_companion.errors import InsufficientBattery, Interrupted, MapError
 from ecoflight_companion.planning import check_speed, make_problem
 from ecoflight_companion.service.prepare import Prepared, prepare
@@ -269,8 +268,7 @@ async def upload(request: UploadRequest, progress: Progress = no_progress) -> Up
         if obstacle_map.origin is None:
             raise MapError(f"{request.map_path}: the map has no 'origin' (lat_deg, lon_deg, "
                            f"alt_amsl_m), so it can be planned on but not flown; add one.")
-        profile = (default_profile() if request.profile_path is None
-                   else load_profile(request.profile_path))
+        profile = load_profile_or_default(request.profile_path)
         model = energy_model("rotorcraft", profile)
         # The planner's own checks, before any link: a bad goal or speed sends nothing.
         check_speed(request.speed, model)

@@ -14,6 +14,7 @@ import numpy as np
 
 from ecoflight_companion import maps
 from ecoflight_companion.errors import PlanInputError
+from ecoflight_companion.planning import replan
 from ecoflight_companion.vehicle import link
 
 _EDGE_M = 1e-6  # positions this close outside the map's edge count as on it
@@ -36,11 +37,23 @@ def height_m(obstacle_map: maps.ObstacleMap, home: tuple[float, float, float],
     >>> round(home[2], 1), height_m(city, home, 10.0)  # the map's ground there is 0 m
     (181.0, 10.0)
     """
+    return home_ground_m(obstacle_map, home) + alt_rel_m
+
+
+def home_ground_m(obstacle_map: maps.ObstacleMap, home: tuple[float, float, float]) -> float:
+    """The map's ground at `home` (at the nearest edge for a home off the map): what
+    `height_m` adds heights above home to.
+
+    Example
+    -------
+    >>> city = maps.load("missions/city.npz")
+    >>> float(home_ground_m(city, maps.enu_to_geodetic(city, 4.5, 4.5, 0.0)))
+    0.0
+    """
     home_x, home_y, _ = maps.geodetic_to_enu(obstacle_map, *home)
     width_m, depth_m, _ = obstacle_map.extent_m
-    ground_m = maps.ground_at(obstacle_map, min(max(home_x, 0.0), width_m - _EDGE_M),
-                              min(max(home_y, 0.0), depth_m - _EDGE_M))
-    return ground_m + alt_rel_m
+    return maps.ground_at(obstacle_map, min(max(home_x, 0.0), width_m - _EDGE_M),
+                          min(max(home_y, 0.0), depth_m - _EDGE_M))
 
 
 def start_from_vehicle(
@@ -114,7 +127,7 @@ def return_goal_m(obstacle_map: maps.ObstacleMap, home: tuple[float, float, floa
         raise PlanInputError(f"home is at x={x:.1f}, y={y:.1f} m, outside the map, which spans "
                              f"x 0..{width_m:g} and y 0..{depth_m:g} m: no return to it can "
                              "be planned.")
-    occ = maps.occupancy(obstacle_map, clearance_m=clearance_m, margin_m=margin_m)
+    occ = replan.kept_occupancy(obstacle_map, clearance_m, margin_m)
     ix, iy, _ = maps.enu_to_cell(obstacle_map, x, y, 0.0)
     if occ.min_free_iz[iy, ix] > occ.max_free_iz[iy, ix]:
         raise PlanInputError(f"home (x={x:.1f}, y={y:.1f} m) lies in a building or within "
@@ -123,4 +136,4 @@ def return_goal_m(obstacle_map: maps.ObstacleMap, home: tuple[float, float, floa
     return float(x), float(y), _lowest_free_z(obstacle_map, occ, x, y)
 
 
-__all__ = ["height_m", "start_from_vehicle", "return_goal_m"]
+__all__ = ["height_m", "home_ground_m", "start_from_vehicle", "return_goal_m"]

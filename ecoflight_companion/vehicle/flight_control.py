@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from ecoflight_companion.errors import LinkError
-from ecoflight_companion.vehicle.mission_item import MissionItem
+from ecoflight_companion.vehicle.mission_item import MissionItem, first_flown_seq
 
 if TYPE_CHECKING:  # link.py builds a FlightControl: a run-time import would be circular
     from ecoflight_companion.vehicle.link import Battery, FlightState, Link
@@ -284,7 +284,7 @@ class FlightControl:
                 f"the mission at {link.url} did not end within {timeout_s:g} s "
                 f"(at item {current} of {count}).") from None
         reached.extend(range(max(current, 0), count))
-        first_seq = 1 if link.flavour == "ardupilot" else 0  # ArduPilot's item 0 is home
+        first_seq = first_flown_seq(link.flavour)  # ArduPilot's item 0 is home
         return FlightReport(
             items_reached=tuple(seq for seq in dict.fromkeys(reached) if seq >= first_seq),
             duration_s=clock() - started, battery_start=battery_start,

@@ -36,7 +36,9 @@ from ecoflight_companion import maps
 from ecoflight_companion.errors import MissionError
 from ecoflight_companion.maps import ObstacleMap
 from ecoflight_companion.vehicle.mission_item import (
+    RELATIVE_FRAMES,
     MissionItem,
+    first_flown_seq,
     float32,
     mav,
     mission_item,
@@ -54,8 +56,6 @@ DEFAULT_MAX_ITEMS = 500
 #: the vehicle sits on a roof (or inside a building): its barometric zero is then
 #: not the map's ground, and every relative altitude would be wrong by that much.
 HOME_OBSTACLE_TOLERANCE_M = 0.5
-
-_RELATIVE_FRAMES = (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 
 
 def check_choice(name: str, value: object, choices: Sequence[str]) -> None:
@@ -110,7 +110,7 @@ class Mission:
         A mission replacing another in flight is started here
         (MISSION_SET_CURRENT): ArduPilot otherwise goes on at its old index.
         """
-        return 1 if self.flavour == "ardupilot" else 0
+        return first_flown_seq(self.flavour)
 
 
 def home_item(home: tuple[float, float, float]) -> MissionItem:
@@ -155,7 +155,7 @@ def summarize(
     # Relative frames only: ArduPilot's home item (AMSL) is not a waypoint of the path.
     waypoints = [
         item for item in items
-        if item.command == mav.MAV_CMD_NAV_WAYPOINT and item.frame in _RELATIVE_FRAMES
+        if item.command == mav.MAV_CMD_NAV_WAYPOINT and item.frame in RELATIVE_FRAMES
     ]
     speeds = [item.param2 for item in items if item.command == mav.MAV_CMD_DO_CHANGE_SPEED]
     distance_m = 0.0

@@ -50,6 +50,7 @@ from ecoflight_companion.vehicle.mission import (
 from ecoflight_companion.vehicle.mission_item import (
     GLOBAL_FRAMES,
     MissionItem,
+    first_flown_seq,
     mav,
     mission_item,
     to_dege7,
@@ -136,7 +137,7 @@ def _write_text(path: str | os.PathLike, text: str, *, overwrite: bool) -> Path:
 
 def plan_text(mission: Mission) -> str:
     """The mission as QGroundControl .plan JSON text."""
-    items = mission.items[1:] if mission.flavour == "ardupilot" else mission.items
+    items = mission.items[first_flown_seq(mission.flavour):]
     json_items = []
     for jump_id, item in enumerate(items, start=1):
         entry = {

@@ -32,6 +32,22 @@ GLOBAL_FRAMES = frozenset(
     }
 )
 
+#: Frames whose z is metres above home (the vehicle's take-off point).
+RELATIVE_FRAMES = (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT, mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+
+
+def first_flown_seq(flavour: str) -> int:
+    """The first item a vehicle of `flavour` flies: 1 for ArduPilot (its item 0 is
+    home), else 0.
+
+    Example
+    -------
+    >>> first_flown_seq("ardupilot"), first_flown_seq("px4")
+    (1, 0)
+    """
+    return 1 if flavour == "ardupilot" else 0
+
+
 _INT_FIELDS = ("seq", "frame", "command", "current", "autocontinue", "x", "y", "mission_type")
 _FLOAT_FIELDS = ("param1", "param2", "param3", "param4", "z")
 
@@ -148,3 +164,16 @@ def items_to_json(items: Sequence[MissionItem]) -> list[dict]:
     """MissionItems as JSON-ready dicts (NaN -> null: the files stay strict JSON)."""
     return [{k: (None if isinstance(v, float) and math.isnan(v) else v)
              for k, v in asdict(item).items()} for item in items]
+
+
+def items_from_json(rows: Sequence[dict]) -> list[MissionItem]:
+    """`items_to_json`'s dicts as MissionItems again (null -> NaN).
+
+    Example
+    -------
+    >>> item = mission_item(mav.MAV_CMD_NAV_WAYPOINT, param4=float("nan"), z=30.1)
+    >>> items_from_json(items_to_json([item])) == [item]
+    True
+    """
+    return [MissionItem(**{k: (math.nan if row[k] is None else row[k])
+                           for k in MISSION_ITEM_FIELDS}) for row in rows]

@@ -24,7 +24,7 @@ from mavsdk.asyncio.plugins.mission_raw import MissionPlan
 
 from ecoflight_companion.errors import LinkError
 from ecoflight_companion.vehicle.mavsdk_session import MavsdkSession, NoAnswer, result_name
-from ecoflight_companion.vehicle.mission_item import MISSION_ITEM_FIELDS, MissionItem
+from ecoflight_companion.vehicle.mission_item import MISSION_ITEM_FIELDS, MissionItem, first_flown_seq
 
 #: A mission transfer (download or upload) that fails for want of an answer is started
 #: again while it has taken less than this many timeouts in all: MAVSDK retries each
@@ -153,7 +153,7 @@ def compare_missions(
     """
     if len(sent) != len(received):
         return [f"the vehicle holds {len(received)} items, {len(sent)} were sent"]
-    skip = 1 if flavour == "ardupilot" else 0
+    skip = first_flown_seq(flavour)
     return [
         f"item {index} {difference}"
         for index, (a, b) in enumerate(zip(sent, received, strict=True))

@@ -27,14 +27,13 @@ Example
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
 from ecoflight_companion.atomic_file import write_json_atomic
 from ecoflight_companion.errors import InputError
-from ecoflight_companion.vehicle.mission_item import MISSION_ITEM_FIELDS, MissionItem, items_to_json
+from ecoflight_companion.vehicle.mission_item import MissionItem, items_from_json, items_to_json
 
 SUFFIX = ".intent.json"
 
@@ -67,11 +66,6 @@ def write_intent(path: Path, intent: Intent) -> None:
         "created_utc": intent.created_utc or datetime.now(timezone.utc).isoformat()})
 
 
-def _items(rows: Sequence[dict]) -> tuple[MissionItem, ...]:
-    return tuple(MissionItem(**{k: (float("nan") if row[k] is None else row[k])
-                                for k in MISSION_ITEM_FIELDS}) for row in rows)
-
-
 def read_intent(path: Path) -> Intent:
     """The record in `path`.
 
@@ -83,8 +77,8 @@ def read_intent(path: Path) -> Intent:
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
         intent = Intent(url=str(data["url"]), flavour=str(data["flavour"]),
-                        new_items=_items(data["new_items"]),
-                        previous_items=_items(data["previous_items"]),
+                        new_items=tuple(items_from_json(data["new_items"])),
+                        previous_items=tuple(items_from_json(data["previous_items"])),
                         new_plan=str(data["new_plan"]), previous_plan=str(data["previous_plan"]),
                         created_utc=str(data.get("created_utc", "")))
     except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as error:
