@@ -371,6 +371,17 @@ def test_path_speed_optimiser_agrees_with_a_sweep(name):
     assert model.path_energy_j(path, best, wind) <= model.path_energy_j(path, 5.0, wind)
 
 
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_path_energies_at_several_speeds_are_each_speeds_path_energy(name):
+    model = energy_model(name)
+    path = np.array([[0, 0, 5], [60, 0, 5], [60, 0, 5], [60, 40, 25], [120, 80, 2]], float)
+    wind = Wind(2.0, -3.0, 10.0, 0.2)
+    speeds = np.array([1.0, 4.5, 9.0, 13.0])
+    one_by_one = [model.path_energy_j(path, v, wind) for v in speeds]
+    np.testing.assert_allclose(model.path_energies_j(path, speeds, wind), one_by_one,
+                               rtol=1e-12)
+
+
 # --------------------------------------------------------------------------- battery, names
 
 

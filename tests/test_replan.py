@@ -22,6 +22,7 @@ import pytest
 from ecoflight_companion import energy, maps, planning
 from ecoflight_companion.planning.lattice import MOVES
 from ecoflight_companion.planning import replan, reuse
+from ecoflight_companion.planning.any_angle import any_angle_route
 from ecoflight_companion.planning.astar import integer_costs, lattice_search
 from ecoflight_companion.planning.corners import is_collinear
 from ecoflight_companion.planning.problem import make_problem, path_cost
@@ -260,10 +261,18 @@ def fresh_plan(*args, **kwargs):
 
 def assert_least_lattice_cost(city, here_m, goal_m, model, speed, result):
     """The replan's lattice path from `here_m` costs what a fresh search of its route's table
-    finds; at a fixed speed, on EcoFlight's own route, what a fresh plan's search finds."""
+    finds; at a fixed speed, on EcoFlight's own route, what a fresh plan's search finds.
+    A kept any-angle route (no table) is made again from `here_m`: the replan's path
+    starts along the fresh route's (they part where it joins the kept path)."""
     problem = make_problem(city, here_m, goal_m, model)
     kept = replan.kept_flight(reuse.flight_key(problem, speed))
     assert np.array_equal(kept.cells, result.cells)
+    if kept.table is None:
+        route = any_angle_route(problem, kept.speed_mps)
+        shared = np.all(route.cells[:len(result.cells)] == result.cells[:len(route.cells)],
+                        axis=1)
+        assert shared[:2].all(), "the replan's path does not start along the any-angle route"
+        return
     fresh = lattice_search(problem.occ, problem.start_cell, problem.goal_cell, kept.table)
     assert tuple(result.cells[0]) == problem.start_cell
     assert path_cost(result.cells, kept.table) == pytest.approx(fresh.cost, rel=1e-9)

@@ -132,17 +132,45 @@ class EnergyModel(ABC):
                 "speed, or one per leg."
             )
         speeds = _check_speed(speeds)
+        keep, delta, wind_en = self._legs(points, wind)
+        energy, duration, velocity = self._segments(delta, wind_en, speeds[keep])
+        return energy, duration, self._vertex_changes(velocity[None])[0]
+
+    @staticmethod
+    def _legs(points: np.ndarray, wind) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(kept, delta [n, 3], wind [n, 2]) of a polyline's legs, zero-length ones dropped
+        (kept: bool [N - 1], which legs remain), the wind at each leg's mid height."""
         delta = np.diff(points, axis=0)
         keep = np.any(delta != 0.0, axis=1)
-        delta, speeds, starts = delta[keep], speeds[keep], points[:-1][keep]
-        wind_en = as_wind(wind).at(starts[:, 2] + 0.5 * delta[:, 2])
-        energy, duration, velocity = self._segments(delta, wind_en, speeds)
-        rest = np.zeros((1, 3))
-        # from rest into the first leg, corner by corner, and to rest after the last
-        v_in = np.concatenate([rest, velocity])
-        v_out = np.concatenate([velocity, rest])
-        changes = self._speed_change_energy_j(v_in, v_out)
-        return energy, duration, changes
+        delta, starts = delta[keep], points[:-1][keep]
+        return keep, delta, as_wind(wind).at(starts[:, 2] + 0.5 * delta[:, 2])
+
+    def _vertex_changes(self, velocity: np.ndarray) -> np.ndarray:
+        """Speed-change energies [k, n + 1] of k flights of n legs each (velocity [k, n, 3]):
+        from rest into the first leg, corner by corner, and to rest after the last."""
+        rest = np.zeros((velocity.shape[0], 1, 3))
+        v_in = np.concatenate([rest, velocity], axis=1).reshape(-1, 3)
+        v_out = np.concatenate([velocity, rest], axis=1).reshape(-1, 3)
+        return self._speed_change_energy_j(v_in, v_out).reshape(velocity.shape[0], -1)
+
+    def path_energies_j(self, waypoints_m: np.ndarray, speeds_mps: Sequence[float],
+                        wind: Wind | Sequence[float] | None = None) -> np.ndarray:
+        """`path_energy_j` of one polyline at each of several cruise speeds, in one call.
+
+        Returns
+        -------
+        float64 [k] for k speeds (m/s; one speed for every leg of a flight)
+        """
+        points = _as_points(waypoints_m, "Waypoints")
+        if len(points) < 2:
+            raise InputError(f"A path needs at least 2 waypoints, got {len(points)}.")
+        speeds = _check_speed(np.asarray(speeds_mps, dtype=np.float64).reshape(-1))
+        _, delta, wind_en = self._legs(points, wind)
+        k, n = len(speeds), len(delta)
+        energy, _, velocity = self._segments(np.tile(delta, (k, 1)), np.tile(wind_en, (k, 1)),
+                                             np.repeat(speeds, n))
+        changes = self._vertex_changes(velocity.reshape(k, n, 3))
+        return energy.reshape(k, n).sum(axis=1) + changes.sum(axis=1)
 
     def path_energy_j(
         self,

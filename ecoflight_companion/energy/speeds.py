@@ -88,5 +88,7 @@ def path_best_speed_mps(
     [profile.min_speed_mps, profile.max_speed_mps].
     """
     p = model.profile
+    scan = model.path_energies_j(waypoints_m, np.linspace(p.min_speed_mps, p.max_speed_mps, 41),
+                                 wind)
     return _argmin_bounded(lambda v: model.path_energy_j(waypoints_m, v, wind),
-                           p.min_speed_mps, p.max_speed_mps)
+                           p.min_speed_mps, p.max_speed_mps, scan)

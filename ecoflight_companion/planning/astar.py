@@ -425,7 +425,7 @@ def _trace_back(state, box, moves, goal):
     return cells
 
 
-def _fresh_pages(count: int, dtype) -> np.ndarray:
+def fresh_pages(count: int, dtype) -> np.ndarray:
     """A zeroed array on fresh 4 KiB pages: only the pages a search touches take memory.
 
     Not np.zeros/np.empty: NumPy asks Linux for transparent huge pages on large
@@ -445,8 +445,8 @@ def _fresh_pages(count: int, dtype) -> np.ndarray:
 
 def search_arrays(volume: int):
     """(state, g, where, keys, bricks) for `_search_box` over `volume` (padded) voxels."""
-    return (_fresh_pages(volume, np.uint8), _fresh_pages(volume, np.int64),
-            _fresh_pages(volume, np.int32), np.empty(2 << 16, dtype=np.int64),
+    return (fresh_pages(volume, np.uint8), fresh_pages(volume, np.int64),
+            fresh_pages(volume, np.int32), np.empty(2 << 16, dtype=np.int64),
             np.zeros(max(1, volume >> 9), dtype=np.uint8))
 
 

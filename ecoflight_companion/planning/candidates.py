@@ -15,14 +15,25 @@ in docs/results). Its edges are costed one lattice move at a time, so
 So the route the search prefers may, once flown, cost more than another that
 the lattice prices higher. EcoFlight therefore also flies, exactly as its own
 path (`result.flight_from_cells` at a fixed speed, `result.flight_at_best_speed`
-at "auto", then the corner polish of `result.make_result`), the least-cost
-route of the lattice costed as flown legs (`leg_table`): every move priced as
-a stretch of a long straight leg in its direction, its rise or drop spread
-over that leg (vertical moves keep their own cost), the energy-aware any-angle
-view of the lattice.
-It keeps the one of least `result.flown` energy. That is one more A* search,
-so a plan takes longer; the candidate keeps every rule the first one does (the
-same simplifier and checks).
+at "auto", then the corner polish of `result.make_result`), two routes of its
+own that price the legs as they are flown:
+
+- the least-cost route of the lattice costed as flown legs (`leg_table`): every
+  move priced as a stretch of a long straight leg in its direction, its rise or
+  drop spread over that leg (vertical moves keep their own cost); one more A*
+  search;
+- the any-angle route (`any_angle.any_angle_route`, Lazy Theta* on the same
+  lattice and rules): straight legs between any two voxels in clear sight, each
+  priced by the model as the one leg it is (on grids up to
+  `any_angle.ANY_ANGLE_MAX_VOXELS`), made, flown and polished keeping
+  `any_angle.TRACKING_SLACK_M` more clearance above the roofs (`slack_problem`).
+
+It keeps the one of least `result.flown` energy (of those that leave fewest
+places breaking a rule unresolved, `refine.Waypoints`). Every candidate keeps every
+rule the first one does (the same simplifier and checks). Measured on the
+paper's experiment (docs/results, 1800 trials), EcoFlight's flight is the
+cheapest of the obstacle-aware ones in 67.8 % of trials with the first two,
+in 83.4 % with the any-angle route too.
 
 The baselines' own routes (least length, the straight line with detours) are
 deliberately not candidates: EcoFlight would then win the paper's comparison
@@ -35,12 +46,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ecoflight_companion.planning.any_angle import (
+    AnyAngleRoute,
+    any_angle_route,
+    slack_problem,
+)
 from ecoflight_companion.planning.lattice import MOVES
 from ecoflight_companion.planning.problem import GAP_TOLERANCE, Problem, gap_bound
 from ecoflight_companion.planning.result import (
     Flight,
     best_flown_speed,
+    best_speed_mps,
     flight_at,
+    flight_from_cells,
     polish_flight,
 )
 from ecoflight_companion.planning.costs import edge_cost_table
@@ -121,14 +139,16 @@ def legs_route_at(problem: Problem, speed_mps: float, searched: LegsRoute | None
 
 def least_energy_flight(problem: Problem, flight: Flight, speed: float | str,
                         legs: LegsRoute | None = None) -> tuple[Flight, int]:
-    """The cheapest as flown of `flight` (EcoFlight's own) and the flown-legs route's.
+    """The cheapest as flown of `flight` (EcoFlight's own), the flown-legs route's and the
+    any-angle route's.
 
-    The candidate route is flown as `flight` was: at the fixed speed
-    (`result.flight_from_cells`), or with "auto" at its own best speed
-    (`result.flight_at_best_speed`; `flight` gets `result.best_flown_speed`);
-    every flight is polished (`result.polish_flight`) and the cheapest is
-    returned (with "auto", at the speed that flies its polished waypoints
-    cheapest).
+    The candidate routes are flown as `flight` was: at the fixed speed
+    (`result.flight_from_cells`), or with "auto" at their own best speed
+    (`result.flight_at_best_speed`; the any-angle route simplified at the speed best
+    for its legs; `flight` gets `result.best_flown_speed`); every flight is polished
+    (`result.polish_flight`) and the cheapest of those with fewest rules unresolved is
+    returned (with "auto", at the speed
+    that flies its polished waypoints cheapest).
 
     Parameters
     ----------
@@ -140,8 +160,8 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str,
 
     Returns
     -------
-    (Flight, expansions) : the chosen flight, polished; the A* expansions the
-        candidate's search took (0 when `legs` is kept).
+    (Flight, expansions) : the chosen flight, polished; the expansions the candidates'
+        searches took (the flown-legs route's 0 when `legs` is kept).
 
     Raises
     ------
@@ -156,9 +176,31 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str,
     flights = [best_flown_speed(problem, flight) if automatic else flight]
     if not np.array_equal(cells, flight.cells):
         flights.append(flight_at(problem, cells, speed if automatic else flight.speed_mps))
-    best = min((polish_flight(problem, f) for f in flights), key=lambda f: f.energy_j)
+    flights = [polish_flight(problem, f) for f in flights]
+    strict = slack_problem(problem)  # its legs keep a slack for the autopilot's tracking
+    angle = any_angle_route(strict, flight.speed_mps)
+    if angle is not None:
+        spent += angle.expansions
+        flights.append(polish_flight(strict, _any_angle_flight(strict, angle, flight.speed_mps,
+                                                               automatic)))
+    # a flight whose every segment and corner cut is clear before one that is not, then
+    # the one that leaves fewest places unresolved, then energy
+    best = min(flights, key=lambda f: (f.unresolved.get("segments", 0)
+                                        + f.unresolved.get("chords", 0),
+                                        sum(f.unresolved.values()), f.energy_j))
     # the polish moved corners: the speed that flies them cheapest may have moved too
     return (best_flown_speed(problem, best) if automatic else best), spent
+
+
+def _any_angle_flight(problem: Problem, route: AnyAngleRoute, speed_mps: float,
+                      automatic: bool) -> Flight:
+    """The any-angle route's flight: at `speed_mps`, or (automatic) simplified at the
+    speed best for its legs and then flown at its best flown speed. (Its lattice path
+    steps along the legs cell by cell: the legs, not those cells, say what speed suits.)"""
+    if not automatic:
+        return flight_from_cells(problem, route.cells, speed_mps)
+    legs_mps = best_speed_mps(problem, problem.to_metres(route.waypoint_cells))
+    return best_flown_speed(problem, flight_from_cells(problem, route.cells, legs_mps))
 
 
 __all__ = ["least_energy_flight", "flown_legs_route", "legs_route_at", "LegsRoute", "leg_table",

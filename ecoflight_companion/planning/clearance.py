@@ -53,6 +53,33 @@ BLOCK = 8
 # --------------------------------------------------------------------------- voxel rule
 
 
+@njit(cache=True, inline="always")
+def _next_crossing(c0, c1, c2, n0, n1, n2):
+    """The axes (bit i: axis i) whose next boundary plane the walk crosses first, having
+    crossed c_i of the n_i planes of axis i: several at an edge or a corner.
+
+    Axis i next crosses at time (2*c_i + 1) / (2*n_i): the least, and every tie, compared
+    as integer fractions.
+    """
+    t_num, t_den = 1, 0  # least so far, as a fraction; 1/0 = never
+    mask = 0
+    if c0 < n0:
+        t_num, t_den, mask = 2 * c0 + 1, n0, 1
+    if c1 < n1:
+        num = 2 * c1 + 1
+        if mask == 0 or num * t_den < t_num * n1:
+            t_num, t_den, mask = num, n1, 2
+        elif num * t_den == t_num * n1:
+            mask |= 2
+    if c2 < n2:
+        num = 2 * c2 + 1
+        if mask == 0 or num * t_den < t_num * n2:
+            t_num, t_den, mask = num, n2, 4
+        elif num * t_den == t_num * n2:
+            mask |= 4
+    return mask
+
+
 @njit(cache=True)
 def _walk(a, b, min_free, max_free, nz, out):
     """The voxels touched by the segment from voxel centre a to voxel centre b, in order.
@@ -104,23 +131,7 @@ def _walk(a, b, min_free, max_free, nz, out):
             c2 += 1
         if c0 >= n0 and c1 >= n1 and c2 >= n2:
             return count
-        # Axis i next crosses at time (2*c_i + 1) / (2*n_i): the least, and every tie.
-        t_num, t_den = 1, 0  # least so far, as a fraction; 1/0 = never
-        mask = 0
-        if c0 < n0:
-            t_num, t_den, mask = 2 * c0 + 1, n0, 1
-        if c1 < n1:
-            num = 2 * c1 + 1
-            if mask == 0 or num * t_den < t_num * n1:
-                t_num, t_den, mask = num, n1, 2
-            elif num * t_den == t_num * n1:
-                mask |= 2
-        if c2 < n2:
-            num = 2 * c2 + 1
-            if mask == 0 or num * t_den < t_num * n2:
-                t_num, t_den, mask = num, n2, 4
-            elif num * t_den == t_num * n2:
-                mask |= 4
+        mask = _next_crossing(c0, c1, c2, n0, n1, n2)
 
 
 @njit(cache=True)
@@ -136,6 +147,30 @@ def _supercover(a, b):
 def _segment_clear(min_free, max_free, nz, a, b):
     """The voxel rule for the segment between voxel centres a and b."""
     return _walk(a, b, min_free, max_free, nz, np.empty((0, 3), dtype=np.int64)) >= 0
+
+
+@njit(cache=True, nogil=True)
+def _lattice_steps(a, b):
+    """The voxels the walk from voxel centre a to voxel centre b enters at each crossing
+    (int64 [K, 3], a first, b last): each is the last one by a lattice move."""
+    n0, n1, n2 = abs(b[0] - a[0]), abs(b[1] - a[1]), abs(b[2] - a[2])
+    s0 = 1 if b[0] > a[0] else -1
+    s1 = 1 if b[1] > a[1] else -1
+    s2 = 1 if b[2] > a[2] else -1
+    out = np.empty((n0 + n1 + n2 + 1, 3), dtype=np.int64)
+    out[0, 0], out[0, 1], out[0, 2] = a[0], a[1], a[2]
+    c0 = c1 = c2 = 0
+    count = 1
+    while c0 < n0 or c1 < n1 or c2 < n2:
+        mask = _next_crossing(c0, c1, c2, n0, n1, n2)
+        c0 += mask & 1
+        c1 += (mask >> 1) & 1
+        c2 += (mask >> 2) & 1
+        out[count, 0] = a[0] + s0 * c0
+        out[count, 1] = a[1] + s1 * c1
+        out[count, 2] = a[2] + s2 * c2
+        count += 1
+    return out[:count]
 
 
 # --------------------------------------------------------------------------- distance rule
@@ -341,6 +376,29 @@ def supercover(a_cell: Sequence[int], b_cell: Sequence[int]) -> np.ndarray:
     [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]]
     """
     return _supercover(np.asarray(a_cell, dtype=np.int64), np.asarray(b_cell, dtype=np.int64))
+
+
+def lattice_steps(a_cell: Sequence[int], b_cell: Sequence[int]) -> np.ndarray:
+    """The lattice path along the segment between two voxel centres.
+
+    The voxels the walk enters as it crosses each boundary plane (all the axes crossed
+    at once at an edge or a corner): consecutive ones differ by one lattice move, and
+    the box that move spans is among the voxels the segment touches (`supercover`). So
+    when the segment passes the voxel rule, every move of this path is legal
+    (`planning.astar`'s rule).
+
+    Returns
+    -------
+    cells : int64 [K, 3], `a_cell` first and `b_cell` last, K - 1 = the number of crossings
+
+    Example
+    -------
+    >>> lattice_steps((0, 0, 0), (2, 1, 0)).tolist()
+    [[0, 0, 0], [1, 0, 0], [1, 1, 0], [2, 1, 0]]
+    >>> lattice_steps((0, 0, 0), (2, 2, 0)).tolist()   # through the corners: diagonal moves
+    [[0, 0, 0], [1, 1, 0], [2, 2, 0]]
+    """
+    return _lattice_steps(np.asarray(a_cell, dtype=np.int64), np.asarray(b_cell, dtype=np.int64))
 
 
 def segment_is_clear(occ, a_cell: Sequence[int], b_cell: Sequence[int]) -> bool:

@@ -29,9 +29,9 @@ rounds' speeds differ by some 0.1 m/s, the bound is about 3e-4), so an
 automatic plan makes one search; with wind (bounds of about 1 %) it searches
 again as before.
 
-Of every (path, speed) costed the cheapest flight is kept; then the flight of its
-flown-legs route is costed too and the cheaper as flown is returned, polished
-(`candidates.least_energy_flight`). That route is searched at the first speed, on a
+Of every (path, speed) costed the cheapest flight is kept; then the flights of the
+flown-legs route and of the any-angle route are costed too and the cheapest as
+flown is returned, polished (`candidates.least_energy_flight`). That route is searched at the first speed, on a
 second thread beside EcoFlight's own first search (`_first_searches`: the two
 full searches are independent and the compiled A* releases the GIL), and kept
 for the chosen speed when certified within GAP_TOLERANCE of the least flown-legs

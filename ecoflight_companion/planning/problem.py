@@ -112,9 +112,11 @@ class Problem:
 
     def sight_memo(self, cells: np.ndarray) -> dict[int, int]:
         """The line-of-sight memo of `waypoints.simplify` for the path `cells` flown under
-        `asked_occ` and `keepout` (the same for a widened problem: it is shared)."""
+        `asked_occ` and `keepout` (the same for a widened problem: it is shared; a problem
+        made with another keep-out, sharing the memo, gets its own)."""
         key = np.ascontiguousarray(cells, dtype=np.int64).tobytes()
-        return self.memo.setdefault(("sight", key), {})
+        rule = self.keepout_rule
+        return self.memo.setdefault(("sight", key, rule.clearance_m, rule.margin_m), {})
 
     def to_metres(self, cells: np.ndarray) -> np.ndarray:
         """Voxel centres of cells [N, 3] as ENU metres, float64 [N, 3]."""

@@ -244,13 +244,16 @@ class _Refiner(_CellRules):
 
     def tidy(self, w: list, pinned: set, budget_j: float) -> tuple[list, bool]:
         """Drop waypoints closer than the radius to a neighbour (or merge the pair), and
-        collinear ones."""
+        collinear ones (or, where the straight leg would not be clear, move them to a
+        nearby voxel where they make a true corner)."""
         def edit_at(w: list, k: int) -> list | None:
             edit = None
             if self.collinear(w[k - 1], w[k], w[k + 1]):
                 # in line, a pinned waypoint is no corner: it may go too
                 edit = self.replace(w, k, k, pinned, must_fix=False, budget_j=budget_j,
                                     drop_pinned=True, drop_only=True)
+                if edit is None:  # the straight leg would not be clear: a true corner near it
+                    edit = self.replace(w, k, k, pinned, must_fix=False, budget_j=budget_j)
             if edit is None and self.radius > 0:
                 for a, b in ((k, k + 1), (k - 1, k)):
                     if self.spaced(w[a], w[b]):

@@ -220,7 +220,7 @@ def _local_energy(problem: Problem, speed_mps: float):
     """
     model, wind = problem.model, problem.wind
     legs = getattr(model, "_segments", None)
-    vertices = getattr(model, "_speed_change_energy_j", None)
+    vertices = getattr(model, "_vertex_changes", None)
     if legs is None or vertices is None:
         return None
     speed = float(speed_mps)
@@ -235,11 +235,7 @@ def _local_energy(problem: Problem, speed_mps: float):
         flat = delta.reshape(-1, 3)
         energy, _, velocity = legs(flat, wind.at(mid_z.reshape(-1)),
                                    np.full(len(flat), speed))
-        velocity = velocity.reshape(n, -1, 3)
-        rest = np.zeros((n, 1, 3))
-        v_in = np.concatenate([rest, velocity], axis=1).reshape(-1, 3)
-        v_out = np.concatenate([velocity, rest], axis=1).reshape(-1, 3)
-        changes = vertices(v_in, v_out).reshape(n, -1)
+        changes = vertices(velocity.reshape(n, -1, 3))
         return energy.reshape(n, -1).sum(axis=1) + changes.sum(axis=1)
 
     return energies

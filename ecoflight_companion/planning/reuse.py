@@ -10,7 +10,9 @@ replan (`replan_flight`)
 
 1. searches the table of the route the last plan flew (EcoFlight's own path or
    the flown-legs route, `candidates`) again, from its kept tree: the least
-   cost a fresh search of that table finds, exactly;
+   cost a fresh search of that table finds, exactly; or, when the last plan
+   flew its any-angle route, makes that route again from the new start
+   (`any_angle.any_angle_route`, a fresh Lazy Theta*: no tree is kept for it);
 2. joins the new path to the old one at their first shared cell (`join`) and
    takes the first old waypoint past it;
 3. string-pulls only the head, the path up to that waypoint
@@ -44,6 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ecoflight_companion.planning import replan
+from ecoflight_companion.planning.any_angle import any_angle_route, searched_route, slack_problem
 from ecoflight_companion.planning.problem import Problem
 from ecoflight_companion.planning.refine import refine_waypoints
 from ecoflight_companion.planning.result import (
@@ -64,14 +67,15 @@ from ecoflight_companion.planning.waypoints import simplify
 class KeptFlight:
     """What a replan reuses of the last plan of a request key (`flight_key`).
 
-    table: the cost table the route was searched with (its kept tree answers again);
+    table: the cost table the route was searched with (its kept tree answers again), or
+        None for the any-angle route (`any_angle`, searched again at `speed_mps`);
     cells: the flown lattice path, int64 [N, 3];
     waypoint_cells: the flight's waypoints as voxels, int64 [M, 3];
     speed_mps: its cruise speed; unresolved: its `Flight.unresolved` (a rebuilt flight may
     leave no more of any rule).
     """
 
-    table: np.ndarray
+    table: np.ndarray | None
     cells: np.ndarray
     waypoint_cells: np.ndarray
     speed_mps: float
@@ -190,18 +194,27 @@ def replan_flight(problem: Problem, speed: float | str) -> PlanResult | None:
         return None
     # No pocket check first (`Problem.check_pockets`): the goal's tree has reached the
     # previous start, and a start shut in a pocket exhausts the race's forward search.
-    search = problem.full_search(kept.table)
     speed_mps = kept.speed_mps if speed == "auto" else float(speed)
-    flight = rebuild_flight(problem, search.cells, kept, speed_mps)
+    if kept.table is None:
+        problem = slack_problem(problem)  # as the any-angle flight was made
+        route = any_angle_route(problem, kept.speed_mps)
+        if route is None:
+            return None  # no route: the full plan says why
+        cells, expansions = route.cells, route.expansions
+    else:
+        search = problem.full_search(kept.table)
+        cells, expansions = search.cells, search.expansions
+    flight = rebuild_flight(problem, cells, kept, speed_mps)
     if flight is None:  # the route's flight made whole, as a fresh plan makes it
-        flight = polish_flight(problem, flight_from_cells(problem, search.cells, speed_mps))
+        flight = polish_flight(problem, flight_from_cells(problem, cells, speed_mps))
+        if any(count > kept.unresolved.get(name, 0) for name, count in flight.unresolved.items()):
+            return None  # worse than the kept one: plan as usual (it has other routes)
     if speed == "auto":
         flight = best_flown_speed(problem, flight)
     if flight.unresolved.get("chords") or flight.unresolved.get("segments"):
         return None  # the full plan widens the lattice (`planning.plan`)
     replan.keep_flight(key, _kept(problem, flight, kept.table))
-    return make_result("ecoflight", problem, flight, expansions=search.expansions,
-                       started_s=started)
+    return make_result("ecoflight", problem, flight, expansions=expansions, started_s=started)
 
 
 def _kept(problem: Problem, flight: Flight, table: np.ndarray) -> KeptFlight:
@@ -217,17 +230,19 @@ def remember(asked: Problem, speed: float | str, result: PlanResult, problem: Pr
 
     Nothing is kept (and what was is dropped) for a widened plan: from further along, a
     fresh plan may need no widening (past the tight turn), and it tries the asked lattice
-    first. Nor when the path is not among the request's kept searches
-    (`replan.request_searches`: the table it was searched with is kept with it).
+    first. Nor when the path is neither among the request's kept searches
+    (`replan.request_searches`: the table it was searched with is kept with it) nor its
+    any-angle route (`any_angle.searched_route`: kept with no table).
     """
     key = flight_key(asked, speed)
     cells = np.asarray(result.cells, dtype=np.int64)
-    table = None
-    if not (result.is_bound or len(result.waypoints_m) < 2 or problem is not asked):
-        table = next((t for occ, goal, t, c in reversed(replan.request_searches())
-                      if occ is problem.occ and goal == problem.goal_cell
-                      and c.shape == cells.shape and np.array_equal(c, cells)), None)
-    if table is None:
+    if result.is_bound or len(result.waypoints_m) < 2 or problem is not asked:
+        replan.keep_flight(key, None)
+        return
+    table = next((t for occ, goal, t, c in reversed(replan.request_searches())
+                  if occ is problem.occ and goal == problem.goal_cell
+                  and c.shape == cells.shape and np.array_equal(c, cells)), None)
+    if table is None and searched_route(problem, cells) is None:
         replan.keep_flight(key, None)
         return
     flight = Flight(cells, result.waypoints_m, float(result.cruise_speed_mps), result.energy_j,

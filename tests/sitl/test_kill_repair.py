@@ -25,7 +25,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from test_interrupted_upload import wait_mid_upload  # noqa: E402  (the same cut point)
 
 GOAL_M = (300.0, 300.0, 30.0)
-LATENCY_S = 0.25  # each way: an item's request and answer take half a second
+#: Each way. Through the relay, ArduCopter SITL takes no whole upload from MAVSDK at any
+#: latency from 0.1 s (INVALID_SEQUENCE on every try, the issue 14 note): at 0.1 s each try
+#: gets the first items in (25 % of an 8-item mission), so there is a mid-upload to cut; at
+#: 0.15-0.25 s, with that mission, no try got past 0 % (the test was 0.25 s while the
+#: missions were longer).
+LATENCY_S = 0.1
 
 
 def _previous(home: tuple[float, float, float], count: int = 12) -> list[Item]:
