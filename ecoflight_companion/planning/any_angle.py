@@ -22,15 +22,17 @@ route is such a leg, priced as one:
 - h is the direct leg to the goal (a lower bound when the cost of a leg is
   convex in its displacement: the paper model's is, the rotorcraft's nearly)
   times HEURISTIC_WEIGHT: the unweighted search expands a hundred times more
-  on long routes through the bundled city, for a route 0.05 % cheaper.
+  on long routes through the bundled city, for a route under 1 % cheaper.
 
-Its legs, and the flight made of them, keep TRACKING_SLACK_M more than the
-asked clearance above the roofs (`slack_problem`). A lattice leg runs at a
-voxel centre's height, so over whole-metre roofs it keeps half a layer more
-than asked; a free-angled leg may pass a roof edge with centimetres to spare,
-and ArduCopter SITL flew 0.5 m below such a climbing leg (its altitude lagging
-the line after a climb at its limit, tests/sitl/test_real_flights.py): the
-slack keeps that inside the asked clearance.
+Its legs are searched keeping TRACKING_SLACK_M more than the asked clearance
+above the roofs (`slack_problem`, for the line of sight; the flight made of the
+route is then simplified and polished under the asked rules, like the other
+candidates). A lattice leg runs at a voxel centre's height, so over whole-metre
+roofs it keeps half a layer more than asked; a free-angled leg may pass a roof
+edge with centimetres to spare, and ArduCopter SITL flew 0.5 m below such a
+climbing leg (its altitude lagging the line after a climb at its limit,
+tests/sitl/test_real_flights.py): with the slack in the search its track kept
+2.54 m of the 2 m asked.
 
 Theta* routes are near the least-energy any-angle route, not provably it:
 EcoFlight uses this one as a candidate beside its lattice routes and keeps
@@ -62,9 +64,11 @@ from ecoflight_companion.planning.problem import Problem
 #: Grids larger than this (voxels) get no any-angle candidate (memory and time).
 ANY_ANGLE_MAX_VOXELS = 64_000_000
 #: h is the direct leg to the goal times this: a weighted search, whose route costs at most
-#: this factor more than an unweighted one's. Measured on the city's demo route (800 m):
-#: 680 k expansions, 9.3 s at 1.0; 7.3 k, 0.06 s and 0.05 % dearer at 1.05.
-HEURISTIC_WEIGHT = 1.05
+#: this factor more than an unweighted one's. Measured on the bundled city's demo route
+#: (800 m): 680 k expansions and 9.3 s at 1.0, 8.1 k and 0.057 s at 1.05, 1.4 k and 0.017 s
+#: at 1.2 for legs 0.4 % dearer; on the 160 m route of the docstrings 41 k, 0.31 s at 1.05
+#: and 16 k, 0.09 s at 1.2 (0.5 % dearer).
+HEURISTIC_WEIGHT = 1.2
 #: Metres of clearance above the roofs the any-angle legs keep beyond the asked (above).
 TRACKING_SLACK_M = 0.5
 #: Samples of a leg's slope dz / length over [-1, 1] in `leg_energy_per_m` (odd: 0 is one).
@@ -126,9 +130,9 @@ def leg_energy_per_m(problem: Problem, speed_mps: float) -> tuple[np.ndarray, fl
 
 
 def slack_problem(problem: Problem) -> Problem:
-    """The request whose flown segments keep TRACKING_SLACK_M more clearance above the
-    roofs (the same occupancy, search and memo; the asked clearance is what it reports).
-    Plan, fly and polish the any-angle route on it."""
+    """The request whose segments keep TRACKING_SLACK_M more clearance above the roofs (the
+    same occupancy, search and memo; the asked clearance is what it reports): the
+    any-angle route's search judges its lines of sight on it."""
     key = ("slack problem", id(problem.occ))  # a widened problem shares the memo
     made = problem.memo.get(key)
     if made is None:

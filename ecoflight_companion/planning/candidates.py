@@ -25,8 +25,8 @@ own that price the legs as they are flown:
 - the any-angle route (`any_angle.any_angle_route`, Lazy Theta* on the same
   lattice and rules): straight legs between any two voxels in clear sight, each
   priced by the model as the one leg it is (on grids up to
-  `any_angle.ANY_ANGLE_MAX_VOXELS`), made, flown and polished keeping
-  `any_angle.TRACKING_SLACK_M` more clearance above the roofs (`slack_problem`).
+  `any_angle.ANY_ANGLE_MAX_VOXELS`), searched keeping `any_angle.TRACKING_SLACK_M`
+  more clearance above the roofs (`slack_problem`).
 
 It keeps the one of least `result.flown` energy (of those that leave fewest
 places breaking a rule unresolved, `refine.Waypoints`). Every candidate keeps every
@@ -176,13 +176,12 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str,
     flights = [best_flown_speed(problem, flight) if automatic else flight]
     if not np.array_equal(cells, flight.cells):
         flights.append(flight_at(problem, cells, speed if automatic else flight.speed_mps))
-    flights = [polish_flight(problem, f) for f in flights]
-    strict = slack_problem(problem)  # its legs keep a slack for the autopilot's tracking
-    angle = any_angle_route(strict, flight.speed_mps)
+    # its legs keep a slack above roofs for the autopilot's altitude lag (`slack_problem`)
+    angle = any_angle_route(slack_problem(problem), flight.speed_mps)
     if angle is not None:
         spent += angle.expansions
-        flights.append(polish_flight(strict, _any_angle_flight(strict, angle, flight.speed_mps,
-                                                               automatic)))
+        flights.append(_any_angle_flight(problem, angle, flight.speed_mps, automatic))
+    flights = [polish_flight(problem, f) for f in flights]
     # a flight whose every segment and corner cut is clear before one that is not, then
     # the one that leaves fewest places unresolved, then energy
     best = min(flights, key=lambda f: (f.unresolved.get("segments", 0)

@@ -54,30 +54,27 @@ BLOCK = 8
 
 
 @njit(cache=True, inline="always")
+def _fold_axis(c, n, bit, t_num, t_den, mask):
+    """The least crossing time so far (t_num / t_den, the axes `mask` crossing then), with
+    the next of axis `bit` folded in: its plane c of n, crossed at (2c + 1) / (2n)."""
+    if c >= n:
+        return t_num, t_den, mask
+    num = 2 * c + 1
+    if mask == 0 or num * t_den < t_num * n:
+        return num, n, bit
+    if num * t_den == t_num * n:
+        return t_num, t_den, mask | bit
+    return t_num, t_den, mask
+
+
+@njit(cache=True, inline="always")
 def _next_crossing(c0, c1, c2, n0, n1, n2):
     """The axes (bit i: axis i) whose next boundary plane the walk crosses first, having
-    crossed c_i of the n_i planes of axis i: several at an edge or a corner.
-
-    Axis i next crosses at time (2*c_i + 1) / (2*n_i): the least, and every tie, compared
-    as integer fractions.
-    """
-    t_num, t_den = 1, 0  # least so far, as a fraction; 1/0 = never
-    mask = 0
-    if c0 < n0:
-        t_num, t_den, mask = 2 * c0 + 1, n0, 1
-    if c1 < n1:
-        num = 2 * c1 + 1
-        if mask == 0 or num * t_den < t_num * n1:
-            t_num, t_den, mask = num, n1, 2
-        elif num * t_den == t_num * n1:
-            mask |= 2
-    if c2 < n2:
-        num = 2 * c2 + 1
-        if mask == 0 or num * t_den < t_num * n2:
-            t_num, t_den, mask = num, n2, 4
-        elif num * t_den == t_num * n2:
-            mask |= 4
-    return mask
+    crossed c_i of the n_i planes of axis i: several at an edge or a corner (times
+    compared as integer fractions, exactly)."""
+    t_num, t_den, mask = _fold_axis(c0, n0, 1, 1, 0, 0)  # 1/0 = never
+    t_num, t_den, mask = _fold_axis(c1, n1, 2, t_num, t_den, mask)
+    return _fold_axis(c2, n2, 4, t_num, t_den, mask)[2]
 
 
 @njit(cache=True)

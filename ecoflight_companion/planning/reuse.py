@@ -195,9 +195,8 @@ def replan_flight(problem: Problem, speed: float | str) -> PlanResult | None:
     # No pocket check first (`Problem.check_pockets`): the goal's tree has reached the
     # previous start, and a start shut in a pocket exhausts the race's forward search.
     speed_mps = kept.speed_mps if speed == "auto" else float(speed)
-    if kept.table is None:
-        problem = slack_problem(problem)  # as the any-angle flight was made
-        route = any_angle_route(problem, kept.speed_mps)
+    if kept.table is None:  # the any-angle route, searched as `candidates` searches it
+        route = any_angle_route(slack_problem(problem), kept.speed_mps)
         if route is None:
             return None  # no route: the full plan says why
         cells, expansions = route.cells, route.expansions
