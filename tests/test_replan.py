@@ -22,13 +22,13 @@ import pytest
 from ecoflight_companion import energy, maps, planning
 from ecoflight_companion.planning.lattice import MOVES
 from ecoflight_companion.planning import replan, reuse
-from ecoflight_companion.planning.any_angle import any_angle_route
 from ecoflight_companion.planning.astar import integer_costs, lattice_search
+from ecoflight_companion.planning.clearance import lattice_steps
 from ecoflight_companion.planning.corners import is_collinear
 from ecoflight_companion.planning.problem import make_problem, path_cost
 from ecoflight_companion.planning.replan import GoalTree, reversed_costs
 from ecoflight_companion.planning.costs import edge_cost_table
-from test_clearance import assert_flight_keeps, columns
+from test_clearance import assert_flight_keeps, columns, least_gap
 from test_planning import free_voxels, low_point, reference_cost
 
 SHEARED = energy.Wind(4.0, 1.5, reference_height_m=5.0, shear_exponent=0.3)
@@ -262,16 +262,13 @@ def fresh_plan(*args, **kwargs):
 def assert_least_lattice_cost(city, here_m, goal_m, model, speed, result):
     """The replan's lattice path from `here_m` costs what a fresh search of its route's table
     finds; at a fixed speed, on EcoFlight's own route, what a fresh plan's search finds.
-    A kept any-angle route (no table) is made again from `here_m`: the replan's path
-    starts along the fresh route's (they part where it joins the kept path)."""
+    A kept any-angle route (no table, no least cost to meet) is followed on from `here_m`
+    by one clear leg (`reuse.any_angle_head`): a legal lattice path from here to the goal."""
     problem = make_problem(city, here_m, goal_m, model)
     kept = replan.kept_flight(reuse.flight_key(problem, speed))
     assert np.array_equal(kept.cells, result.cells)
     if kept.table is None:
-        route = any_angle_route(problem, kept.speed_mps)
-        shared = np.all(route.cells[:len(result.cells)] == result.cells[:len(route.cells)],
-                        axis=1)
-        assert shared[:2].all(), "the replan's path does not start along the any-angle route"
+        assert_legal(problem.occ, result.cells, problem.start_cell, problem.goal_cell)
         return
     fresh = lattice_search(problem.occ, problem.start_cell, problem.goal_cell, kept.table)
     assert tuple(result.cells[0]) == problem.start_cell
@@ -393,3 +390,28 @@ def test_anchors_place_off_path_waypoints_at_the_nearest_cell_after_the_one_befo
     assert anchors([(0, 0, 0), (2, 0, 0), (3, 0, 0)]) == [0, 2, 3]
     assert anchors([(0, 0, 0), (1, 1, 0), (2, -1, 0), (3, 0, 0)]) == [0, 1, 2, 3]
     assert anchors([(0, 0, 0), (3, 1, 0), (1, 1, 0), (3, 0, 0)]) == [0, 3, 3, 3]
+
+
+def test_a_kept_any_angle_flight_is_joined_by_one_clear_leg(city):
+    """The city route flies EcoFlight's any-angle candidate (kept with no search tree): from
+    50 m along it, the replan's head is one straight leg to a cell of the kept path, clear by
+    the independent distance judge with the search's 0.5 m slack above roofs, then the kept
+    path to the goal."""
+    model = energy.energy_model()
+    start_m, goal_m = (maps.cell_to_enu(city, *c) for c in ((5, 5, 10), (590, 590, 30)))
+    planning.keep_searches(400)
+    flight = planning.plan(city, start_m, goal_m, model, speed=9.0)
+    here_m = point_along(flight.waypoints_m, FLOWN_M)
+    problem = make_problem(city, here_m, goal_m, model)
+    kept = replan.kept_flight(reuse.flight_key(problem, 9.0))
+    assert kept.table is None  # the any-angle route was flown
+    head = reuse.any_angle_head(problem, kept)
+    assert_legal(problem.occ, head, problem.start_cell, problem.goal_cell)
+    on_kept = {tuple(c) for c in kept.cells.tolist()}
+    off = [i for i, c in enumerate(head.tolist()) if tuple(c) not in on_kept]
+    # the leg's end: from there on the kept path; up to it the walk of one straight segment
+    end = next((t for t in range(off[-1] + 1 if off else 1, len(head))
+                if np.array_equal(head[:t + 1], lattice_steps(head[0], head[t]))), None)
+    assert end is not None, "the head is not one straight leg on to the kept path"
+    leg = problem.to_metres(head[[0, end]])
+    assert least_gap(leg[0], leg[1], columns(city), 1.0, 2.5) >= 1.0 - 1e-6

@@ -11,8 +11,9 @@ replan (`replan_flight`)
 1. searches the table of the route the last plan flew (EcoFlight's own path or
    the flown-legs route, `candidates`) again, from its kept tree: the least
    cost a fresh search of that table finds, exactly; or, when the last plan
-   flew its any-angle route, makes that route again from the new start
-   (`any_angle.any_angle_route`, a fresh Lazy Theta*: no tree is kept for it);
+   flew its any-angle route (no tree is kept for it), flies one straight leg on
+   to that route where one is clear (`any_angle_head`), else makes the route
+   again from the new start (`any_angle.any_angle_route`);
 2. joins the new path to the old one at their first shared cell (`join`) and
    takes the first old waypoint past it;
 3. string-pulls only the head, the path up to that waypoint
@@ -47,6 +48,7 @@ import numpy as np
 
 from ecoflight_companion.planning import replan
 from ecoflight_companion.planning.any_angle import any_angle_route, searched_route, slack_problem
+from ecoflight_companion.planning.clearance import lattice_steps, segment_is_clear
 from ecoflight_companion.planning.problem import Problem
 from ecoflight_companion.planning.refine import refine_waypoints
 from ecoflight_companion.planning.result import (
@@ -155,6 +157,32 @@ def rebuild_flight(problem: Problem, cells: np.ndarray, kept: KeptFlight,
                   polished=True)
 
 
+def any_angle_head(problem: Problem, kept: KeptFlight) -> np.ndarray | None:
+    """A lattice path from `problem`'s start along one straight leg to the kept any-angle
+    flight, then along its lattice path to the goal; None when no leg is clear.
+
+    The leg goes to the lattice cell of the kept waypoint that makes the trip shortest
+    (leg plus the kept flight's legs after it: the next waypoint ahead, for a vehicle on
+    its way), or of the next one so ranked whose leg is in clear sight by both rules on
+    `any_angle.slack_problem`, as the route's own legs were searched.
+    """
+    start = np.asarray(problem.start_cell, dtype=np.int64)
+    rule = slack_problem(problem).keepout_rule
+    anchors = _anchors(kept)
+    points = problem.to_metres(kept.waypoint_cells)
+    here = problem.to_metres(start[None])[0]
+    legs = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    after = np.concatenate([np.cumsum(legs[::-1])[::-1], [0.0]])  # from each waypoint on
+    for k in np.argsort(np.linalg.norm(points - here, axis=1) + after, kind="stable"):
+        cell = np.asarray(kept.cells[anchors[k]], dtype=np.int64)
+        if k == 0 or np.array_equal(cell, start):
+            continue
+        if (segment_is_clear(problem.occ, start, cell)
+                and rule.segment_is_clear(here, problem.to_metres(cell[None])[0])):
+            return np.concatenate([lattice_steps(start, cell), kept.cells[anchors[k] + 1:]])
+    return None
+
+
 def _anchors(kept: KeptFlight) -> list[int]:
     """For each kept waypoint, the index of its lattice cell in `kept.cells`: its own, or
     (a corner a polish or repair moved off the path) the nearest after the one before."""
@@ -195,11 +223,13 @@ def replan_flight(problem: Problem, speed: float | str) -> PlanResult | None:
     # No pocket check first (`Problem.check_pockets`): the goal's tree has reached the
     # previous start, and a start shut in a pocket exhausts the race's forward search.
     speed_mps = kept.speed_mps if speed == "auto" else float(speed)
-    if kept.table is None:  # the any-angle route, searched as `candidates` searches it
-        route = any_angle_route(slack_problem(problem), kept.speed_mps)
-        if route is None:
-            return None  # no route: the full plan says why
-        cells, expansions = route.cells, route.expansions
+    if kept.table is None:  # the any-angle route: a leg on to it, else searched again
+        cells, expansions = any_angle_head(problem, kept), 0
+        if cells is None:
+            route = any_angle_route(slack_problem(problem), kept.speed_mps)
+            if route is None:
+                return None  # no route: the full plan says why
+            cells, expansions = route.cells, route.expansions
     else:
         search = problem.full_search(kept.table)
         cells, expansions = search.cells, search.expansions
