@@ -360,8 +360,9 @@ def test_the_link_goes_down_and_comes_back_without_a_restart(flight):
     assert down["link"]["drops"] >= 1
     # Slower time from here on, so that the next test can redirect a flight.
     mocks.append(MockAutopilot(("127.0.0.1", port), speedup=4.0).start())
-    up = running.wait_for(lambda s: _link_up(s) and s["vehicle_mission"]["matches"] is not None,
-                          "the link to come back", timeout_s=40)
+    # vehicle_mission is None from the reconnect until the vehicle's mission has been read
+    up = running.wait_for(lambda s: _link_up(s) and (s["vehicle_mission"] or {}).get("matches")
+                          is not None, "the link to come back", timeout_s=40)
     assert up["link"]["connects"] >= 2 and running.proc.poll() is None
     # The restarted mock lost its mission, and the daemon says so.
     assert up["vehicle_mission"]["matches"] is False
