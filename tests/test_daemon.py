@@ -50,7 +50,9 @@ OFF_MAP_M = [500.0, 60.0, 11.0]
 
 # Every daemon here runs a planning worker: none of them, nor anything else these tests
 # start, may outlive the module (a SIGKILLed daemon's worker used to, for good).
-pytestmark = pytest.mark.usefixtures("no_stray_processes")
+# The tests of a module fixture (`flight`, ...) are one story told in order: one xdist worker
+# runs them all (with --dist loadgroup), or a worker would start a daemon half-way through it.
+pytestmark = [pytest.mark.usefixtures("no_stray_processes"), pytest.mark.xdist_group("daemon")]
 
 
 def _free_tcp_port() -> int:
