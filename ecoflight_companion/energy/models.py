@@ -28,6 +28,14 @@ def _as_points(points_m: np.ndarray | Sequence, what: str) -> np.ndarray:
     return array
 
 
+def _path_points(waypoints_m: np.ndarray | Sequence) -> np.ndarray:
+    """A flight's waypoints as float64 [N, 3], N >= 2 (InputError otherwise)."""
+    points = _as_points(waypoints_m, "Waypoints")
+    if len(points) < 2:
+        raise InputError(f"A path needs at least 2 waypoints, got {len(points)}.")
+    return points
+
+
 def _check_speed(speed_mps: np.ndarray) -> np.ndarray:
     speed = np.asarray(speed_mps, dtype=np.float64)
     if not np.all(np.isfinite(speed)) or np.any(speed <= 0):
@@ -120,9 +128,7 @@ class EnergyModel(ABC):
 
     def _path(self, waypoints_m, speed_mps, wind):
         """Segments of a polyline with zero-length legs dropped, and its vertex costs."""
-        points = _as_points(waypoints_m, "Waypoints")
-        if len(points) < 2:
-            raise InputError(f"A path needs at least 2 waypoints, got {len(points)}.")
+        points = _path_points(waypoints_m)
         speeds = np.asarray(speed_mps, dtype=np.float64)
         if speeds.ndim == 0:
             speeds = np.full(len(points) - 1, speeds)
@@ -161,9 +167,7 @@ class EnergyModel(ABC):
         -------
         float64 [k] for k speeds (m/s; one speed for every leg of a flight)
         """
-        points = _as_points(waypoints_m, "Waypoints")
-        if len(points) < 2:
-            raise InputError(f"A path needs at least 2 waypoints, got {len(points)}.")
+        points = _path_points(waypoints_m)
         speeds = _check_speed(np.asarray(speeds_mps, dtype=np.float64).reshape(-1))
         _, delta, wind_en = self._legs(points, wind)
         k, n = len(speeds), len(delta)

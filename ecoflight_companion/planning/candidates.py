@@ -33,7 +33,7 @@ places breaking a rule unresolved, `refine.Waypoints`). Every candidate keeps ev
 rule the first one does (the same simplifier and checks). Measured on the
 paper's experiment (docs/results, 1800 trials), EcoFlight's flight is the
 cheapest of the obstacle-aware ones in 67.8 % of trials with the first two,
-in 83.4 % with the any-angle route too.
+in 80.0 % with the any-angle route too.
 
 The baselines' own routes (least length, the straight line with detours) are
 deliberately not candidates: EcoFlight would then win the paper's comparison
@@ -147,8 +147,7 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str,
     (`result.flight_at_best_speed`; the any-angle route simplified at the speed best
     for its legs; `flight` gets `result.best_flown_speed`); every flight is polished
     (`result.polish_flight`) and the cheapest of those with fewest rules unresolved is
-    returned (with "auto", at the speed
-    that flies its polished waypoints cheapest).
+    returned (with "auto", at the speed that flies its polished waypoints cheapest).
 
     Parameters
     ----------

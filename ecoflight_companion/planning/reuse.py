@@ -246,7 +246,7 @@ def replan_flight(problem: Problem, speed: float | str) -> PlanResult | None:
     return make_result("ecoflight", problem, flight, expansions=expansions, started_s=started)
 
 
-def _kept(problem: Problem, flight: Flight, table: np.ndarray) -> KeptFlight:
+def _kept(problem: Problem, flight: Flight, table: np.ndarray | None) -> KeptFlight:
     waypoint_cells = problem.to_cells(flight.waypoints_m)
     return KeptFlight(table, np.asarray(flight.cells, dtype=np.int64),
                       np.asarray(waypoint_cells, dtype=np.int64), float(flight.speed_mps),
