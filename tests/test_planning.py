@@ -184,7 +184,8 @@ def test_every_algorithm_returns_a_legal_path(density):
     occ = maps.occupancy(city)
     start, goal = low_point(city, occ, 0, 6, 0, 6), low_point(city, occ, 44, 50, 38, 44)
     for name in ALGORITHMS:
-        result = plan(city, start, goal, MODELS["rotorcraft"], algorithm=name, wind=(2.0, 1.0))
+        result = plan(city, start, goal, MODELS["rotorcraft"], algorithm=name, wind=(2.0, 1.0),
+                      cost_cells=True)
         assert result.algorithm == name
         assert result.is_bound == (name == "direct")
         assert result.energy_j > 0 and result.length_m > 0 and result.duration_s > 0

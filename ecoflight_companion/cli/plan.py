@@ -234,7 +234,7 @@ def _main(argv: Sequence[str] | None) -> int:
     algorithms = ALGORITHMS if args.compare else (args.algorithm,)
     results = [
         plan(city, start, goal, model, algorithm=name, speed=speed,
-             clearance_m=args.clearance, margin_m=args.margin, wind=wind)
+             clearance_m=args.clearance, margin_m=args.margin, wind=wind, cost_cells=True)
         for name in algorithms
     ]
     mission_path = (write_mission(city, args.map, model, results[0], args, wind, goal)

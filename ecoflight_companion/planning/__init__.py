@@ -4,7 +4,8 @@
 >>> from ecoflight_companion import maps, energy, planning
 >>> heights = np.zeros((40, 60), np.float32); heights[10:30, 20:30] = 25.0   # one block
 >>> city = maps.ObstacleMap(heights, 1.0, ceiling_agl=40.0)
->>> result = planning.plan(city, (2.5, 20.5, 4.5), (57.5, 20.5, 4.5), energy.energy_model())
+>>> result = planning.plan(city, (2.5, 20.5, 4.5), (57.5, 20.5, 4.5), energy.energy_model(),
+...                        cost_cells=True)
 >>> result.algorithm, result.waypoints_after < result.waypoints_before
 ('ecoflight', True)
 >>> bool(result.energy_j <= result.energy_before_j)
@@ -31,7 +32,7 @@ from ecoflight_companion.planning.ecoflight import plan_ecoflight
 from ecoflight_companion.planning.problem import Problem, make_problem
 from ecoflight_companion.planning import replan, reuse
 from ecoflight_companion.planning.replan import keep_searches, kept_searches
-from ecoflight_companion.planning.result import PlanResult
+from ecoflight_companion.planning.result import PlanResult, cell_by_cell_energy_j
 from ecoflight_companion.planning.corners import ACCEPTANCE_RADIUS_M
 
 _PLANNERS = {
@@ -74,6 +75,7 @@ def plan(
     margin_m: float = 1.0,
     wind: Wind | Sequence[float] | None = None,
     acceptance_radius_m: float = ACCEPTANCE_RADIUS_M,
+    cost_cells: bool = False,
 ) -> PlanResult:
     """Plan a flight from start to goal (local ENU metres, snapped to their voxels).
 
@@ -92,6 +94,9 @@ def plan(
     acceptance_radius_m : the autopilot's waypoint acceptance radius, m (>= 0): corners are
         placed so that a cut this deep keeps the margin, and no two waypoints are closer.
         Give the mission the same radius (`PlanResult.acceptance_radius_m`).
+    cost_cells : also fly the lattice path cell by cell (`PlanResult.energy_before_j`, None
+        otherwise): a diagnostic for the command line; on the bundled city it costs as
+        much as a replan (tens of ms: an any-angle route's path is a voxel walk).
 
     Returns
     -------
@@ -128,13 +133,17 @@ def plan(
                            clearance_m=clearance_m, margin_m=margin_m, wind=wind,
                            acceptance_radius_m=acceptance_radius_m)
     if algorithm != "ecoflight":
-        return _plan_on(problem, algorithm, speed, started)[0]
-    # A replan to a goal planned to before: the kept flight's tail, a new head (`reuse`).
-    result = reuse.replan_flight(problem, speed)
-    if result is None:
-        replan.start_request()
         result, planned_on = _plan_on(problem, algorithm, speed, started)
-        reuse.remember(problem, speed, result, planned_on)
+    else:
+        # A replan to a goal planned to before: the kept flight's tail, a new head (`reuse`).
+        result, planned_on = reuse.replan_flight(problem, speed), problem
+        if result is None:
+            replan.start_request()
+            result, planned_on = _plan_on(problem, algorithm, speed, started)
+            reuse.remember(problem, speed, result, planned_on)
+    if cost_cells:
+        result = dataclasses.replace(result,
+                                     energy_before_j=cell_by_cell_energy_j(planned_on, result))
     return result
 
 

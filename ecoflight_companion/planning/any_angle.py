@@ -21,8 +21,11 @@ route is such a leg, priced as one:
   linearly: a guide, the flight chosen is costed by the flight model);
 - h is the direct leg to the goal (a lower bound when the cost of a leg is
   convex in its displacement: the paper model's is, the rotorcraft's nearly)
-  times HEURISTIC_WEIGHT: the unweighted search expands a hundred times more
-  on long routes through the bundled city, for a route under 1 % cheaper.
+  times a weight (`heuristic_weight`): 1 on grids up to UNWEIGHTED_MAX_VOXELS,
+  HEURISTIC_WEIGHT on larger ones, where the unweighted search expands a
+  hundred times more on long routes (the bundled city), for legs under 1 %
+  cheaper. On the paper's small grids the weight cost more: EcoFlight won 82.8
+  % of a 360-trial subset of docs/results unweighted, 76.9 % at 1.2.
 
 Its legs are searched keeping TRACKING_SLACK_M more than the asked clearance
 above the roofs (`slack_problem`, for the line of sight; the flight made of the
@@ -50,6 +53,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numba import njit
 
+from ecoflight_companion.maps import Occupancy
 from ecoflight_companion.planning.astar import _flat, _unflat, box_layout, fresh_pages
 from ecoflight_companion.planning.clearance import (
     GEOMETRY_EPS_M,
@@ -69,6 +73,9 @@ ANY_ANGLE_MAX_VOXELS = 64_000_000
 #: at 1.2 for legs 0.4 % dearer; on the 160 m route of the docstrings 41 k, 0.31 s at 1.05
 #: and 16 k, 0.09 s at 1.2 (0.5 % dearer).
 HEURISTIC_WEIGHT = 1.2
+#: Grids of at most this many voxels are searched unweighted (h = the direct leg, weight 1):
+#: the paper's 100 x 100 x 30 grids (0.3 M) in 3-15 k expansions, a few ms.
+UNWEIGHTED_MAX_VOXELS = 2_000_000
 #: Metres of clearance above the roofs the any-angle legs keep beyond the asked (above).
 TRACKING_SLACK_M = 0.5
 #: Samples of a leg's slope dz / length over [-1, 1] in `leg_energy_per_m` (odd: 0 is one).
@@ -142,6 +149,12 @@ def slack_problem(problem: Problem) -> Problem:
     return made
 
 
+def heuristic_weight(occ: Occupancy) -> float:
+    """The weight on h for a grid: 1 (the plain search) up to UNWEIGHTED_MAX_VOXELS voxels,
+    HEURISTIC_WEIGHT above."""
+    return 1.0 if occ.nx * occ.ny * occ.nz <= UNWEIGHTED_MAX_VOXELS else HEURISTIC_WEIGHT
+
+
 def any_angle_route(problem: Problem, speed_mps: float, *,
                     max_voxels: int = ANY_ANGLE_MAX_VOXELS) -> AnyAngleRoute | None:
     """EcoFlight's any-angle route from start to goal at `speed_mps` (Lazy Theta*).
@@ -185,7 +198,7 @@ def any_angle_route(problem: Problem, speed_mps: float, *,
         occ.min_free_iz, occ.max_free_iz, occ.nz, np.asarray(problem.start_cell, np.int64),
         np.asarray(problem.goal_cell, np.int64), res, vres, per_m, float(layer_cells),
         rule.tops, rule.block_tops, float(rule.margin_m), float(rule.clearance_m),
-        GEOMETRY_EPS_M, _MOVES64, state, g, parent, HEURISTIC_WEIGHT, sbx, sby)
+        GEOMETRY_EPS_M, _MOVES64, state, g, parent, heuristic_weight(occ), sbx, sby)
     if not found:
         return None
     waypoints = _trace(parent, np.asarray(problem.goal_cell, np.int64), sbx, sby)

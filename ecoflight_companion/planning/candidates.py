@@ -33,7 +33,7 @@ places breaking a rule unresolved, `refine.Waypoints`). Every candidate keeps ev
 rule the first one does (the same simplifier and checks). Measured on the
 paper's experiment (docs/results, 1800 trials), EcoFlight's flight is the
 cheapest of the obstacle-aware ones in 67.8 % of trials with the first two,
-in 80.0 % with the any-angle route too.
+in 84.5 % with the any-angle route too.
 
 The baselines' own routes (least length, the straight line with detours) are
 deliberately not candidates: EcoFlight would then win the paper's comparison
@@ -144,8 +144,9 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str,
 
     The candidate routes are flown as `flight` was: at the fixed speed
     (`result.flight_from_cells`), or with "auto" at their own best speed
-    (`result.flight_at_best_speed`; the any-angle route simplified at the speed best
-    for its legs; `flight` gets `result.best_flown_speed`); every flight is polished
+    (`result.flight_at_best_speed`; the any-angle route searched at the speed `flight`
+    flies best and simplified at the speed best for its legs; `flight` gets
+    `result.best_flown_speed`); every flight is polished
     (`result.polish_flight`) and the cheapest of those with fewest rules unresolved is
     returned (with "auto", at the speed that flies its polished waypoints cheapest).
 
@@ -175,11 +176,14 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str,
     flights = [best_flown_speed(problem, flight) if automatic else flight]
     if not np.array_equal(cells, flight.cells):
         flights.append(flight_at(problem, cells, speed if automatic else flight.speed_mps))
-    # its legs keep a slack above roofs for the autopilot's altitude lag (`slack_problem`)
-    angle = any_angle_route(slack_problem(problem), flight.speed_mps)
+    # its legs keep a slack above roofs for the autopilot's altitude lag (`slack_problem`);
+    # priced at the speed EcoFlight's own flight flies best (a leg's cost per metre depends
+    # on it: a steep descent at a fast cruise is slowed to the descent limit)
+    angle_mps = flights[0].speed_mps
+    angle = any_angle_route(slack_problem(problem), angle_mps)
     if angle is not None:
         spent += angle.expansions
-        flights.append(_any_angle_flight(problem, angle, flight.speed_mps, automatic))
+        flights.append(_any_angle_flight(problem, angle, angle_mps, automatic))
     flights = [polish_flight(problem, f) for f in flights]
     # a flight whose every segment and corner cut is clear before one that is not, then
     # the one that leaves fewest places unresolved, then energy

@@ -85,8 +85,9 @@ class PlanResult:
     energy_j : `flown` energy of `waypoints_m` at that speed (the mission as flown)
     lattice_energy_j : sum of the lattice edge costs along `cells` at that speed
     energy_before_j : `flown` energy of the lattice path flown cell by cell (before
-        simplification); energy_j <= energy_before_j except where a corner had to move
-        outwards to keep its cut clear (`waypoints.flight_cells`)
+        simplification), when asked for (`planning.plan`'s `cost_cells`, else None: a
+        diagnostic, as dear to cost as a replan); energy_j <= energy_before_j except where
+        a corner had to move outwards to keep its cut clear (`waypoints.flight_cells`)
     length_m : of the flown waypoints; duration_s : their `flown` duration
     expansions : A* expansions, summed over every search the plan ran
     planning_s : wall-clock time of the whole plan
@@ -111,7 +112,7 @@ class PlanResult:
     cruise_speed_mps: float
     energy_j: float
     lattice_energy_j: float
-    energy_before_j: float
+    energy_before_j: float | None
     length_m: float
     duration_s: float
     expansions: int
@@ -372,6 +373,16 @@ def best_flown_speed(problem: Problem, flight: Flight) -> Flight:
     return dataclasses.replace(flight, speed_mps=float(found.x), energy_j=float(found.fun))
 
 
+def cell_by_cell_energy_j(problem: Problem, result: PlanResult) -> float:
+    """`flown` energy (J) of `result`'s lattice path flown cell by cell (each run of equal
+    moves as one leg) at its cruise speed: what its waypoints save (`energy_before_j`). A
+    bound's own energy (its cells are the straight line it flies)."""
+    if result.is_bound:
+        return result.energy_j
+    return flown_energy_j(problem, _corners_only(problem.to_metres(result.cells)),
+                          result.cruise_speed_mps)
+
+
 def make_result(
     algorithm: str,
     problem: Problem,
@@ -395,8 +406,6 @@ def make_result(
     speed = flight.speed_mps
     waypoints = flight.waypoints_m
     moving = len(waypoints) > 1
-    before = flight.energy_j if is_bound else flown_energy_j(
-        problem, _corners_only(problem.to_metres(flight.cells)), speed)
     return PlanResult(
         algorithm=algorithm,
         cells=np.asarray(flight.cells, dtype=np.int32),
@@ -404,7 +413,7 @@ def make_result(
         cruise_speed_mps=speed,
         energy_j=flight.energy_j,
         lattice_energy_j=path_cost(flight.cells, problem.energy_table(speed)),
-        energy_before_j=before,
+        energy_before_j=None,
         length_m=float(np.linalg.norm(np.diff(waypoints, axis=0), axis=1).sum()),
         duration_s=flown_in(problem, waypoints, speed)[1] if moving else 0.0,
         expansions=int(expansions),

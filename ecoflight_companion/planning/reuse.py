@@ -108,10 +108,20 @@ def join(new_cells: np.ndarray, old_cells: np.ndarray) -> tuple[int, int] | None
     >>> join(new, old)
     (2, 2)
     """
-    old = np.asarray(old_cells)
-    where = {tuple(int(v) for v in c): k for k, c in enumerate(old[:-1])}
-    return next(((i, where[tuple(int(v) for v in c)]) for i, c in enumerate(new_cells)
-                 if tuple(int(v) for v in c) in where), None)
+    new_keys, old_keys = _cell_keys(new_cells, old_cells)
+    shared = np.flatnonzero(np.isin(new_keys, old_keys[:-1]))
+    if not len(shared):
+        return None
+    i = int(shared[0])
+    return i, int(np.flatnonzero(old_keys[:-1] == new_keys[i])[-1])
+
+
+def _cell_keys(*paths: np.ndarray) -> list[np.ndarray]:
+    """Each path's cells [N, 3] as one int64 per cell, the same for equal cells."""
+    arrays = [np.asarray(p, dtype=np.int64).reshape(-1, 3) for p in paths]
+    low = np.min([a.min(axis=0) for a in arrays if len(a)], axis=0)
+    dims = np.max([a.max(axis=0) for a in arrays if len(a)], axis=0) - low + 1
+    return [np.ravel_multi_index(tuple((a - low).T), tuple(dims)) for a in arrays]
 
 
 def rebuild_flight(problem: Problem, cells: np.ndarray, kept: KeptFlight,
@@ -188,10 +198,13 @@ def _anchors(kept: KeptFlight) -> list[int]:
     (a corner a polish or repair moved off the path) the nearest after the one before."""
     cells = np.asarray(kept.cells, dtype=np.float64)
     last = len(cells) - 1
-    on_path = {tuple(int(v) for v in c): k for k, c in enumerate(kept.cells)}
+    path_keys, corner_keys = _cell_keys(kept.cells, kept.waypoint_cells[1:-1])
+    order = np.argsort(path_keys, kind="stable")  # a cell met twice: its last visit
+    found = np.maximum(np.searchsorted(path_keys[order], corner_keys, side="right") - 1, 0)
+    on_path = np.where(path_keys[order][found] == corner_keys, order[found], -1)
     anchors = [0]
-    for w in kept.waypoint_cells[1:-1]:
-        k = on_path.get(tuple(int(v) for v in w))
+    for m, w in enumerate(kept.waypoint_cells[1:-1]):
+        k = int(on_path[m]) if on_path[m] >= 0 else None
         if anchors[-1] >= last:
             k = last
         elif k is None or k <= anchors[-1]:
