@@ -6,21 +6,29 @@ from sampled points, its price by the energy model's own segment energy, and
 the lattice path along it by the move rule as written in test_planning.
 """
 
+import types
+
 import numpy as np
 import pytest
 
 from ecoflight_companion import energy, maps
 from ecoflight_companion.planning import plan
 from ecoflight_companion.planning.any_angle import (
-    HEURISTIC_WEIGHT,
     any_angle_route,
+    heuristic_weight,
     leg_energy_per_m,
 )
 from ecoflight_companion.planning.astar import lattice_search
 from ecoflight_companion.planning.clearance import lattice_steps
 from ecoflight_companion.planning.lattice import MOVES
 from ecoflight_companion.planning.problem import make_problem
-from test_clearance import columns, least_gap, metric_city
+from ecoflight_companion.planning.result import (
+    flight_from_cells,
+    flown_energy_j,
+    polish_as_flown,
+    polish_flight,
+)
+from test_clearance import assert_flight_keeps, columns, least_gap, metric_city
 from test_planning import low_point
 
 MOVE_SET = {tuple(int(v) for v in m) for m in MOVES}
@@ -116,10 +124,11 @@ def test_every_leg_keeps_the_margin_by_distance_and_the_lattice_path_is_legal(
     for a, b in zip(points[:-1], points[1:]):
         assert least_gap(a, b, boxes, margin, clearance) >= margin - 1e-6
     assert_lattice_path(occ, route.cells, problem.start_cell, problem.goal_cell)
-    # near the least: within the weight of the least-energy lattice path priced as legs
+    # near the least: within the search's weight (1 on a grid this small) of the
+    # least-energy lattice path
     lattice = lattice_search(occ, problem.start_cell, problem.goal_cell,
                              problem.energy_table(9.0))
-    assert route.cost <= HEURISTIC_WEIGHT * lattice.cost
+    assert route.cost <= heuristic_weight(occ) * lattice.cost
 
 
 def test_no_candidate_on_a_grid_above_the_limit_or_without_a_path():
@@ -139,3 +148,26 @@ def test_ecoflight_flies_the_any_angle_route_when_it_is_cheapest():
     result = plan(open_map(), (2.5, 2.5, 5.5), (55.5, 30.5, 5.5), ROTORCRAFT, speed=8.0)
     assert len(result.waypoints_m) == 2
     np.testing.assert_allclose(result.waypoints_m, [[2.5, 2.5, 5.5], [55.5, 30.5, 5.5]])
+
+
+def test_the_flight_refined_as_flown_is_cheaper_as_flown_and_keeps_every_rule():
+    """`result.polish_as_flown` on the bundled city's docstring route at 12 m/s: the
+    constant-speed polish's flight made 1 % or more cheaper as flown (4.4 % measured: a
+    corner dropped, one moved), every leg and corner cut clear by the independent judge;
+    the paper model, flown as the constant-speed sum the polish minimised, unchanged."""
+    city = maps.load("missions/city.npz")
+    for model in (ROTORCRAFT, PAPER):
+        problem = make_problem(city, (4.5, 4.5, 10.5), (126.5, 102.5, 20.5), model)
+        cells = problem.full_search(problem.energy_table(12.0)).cells
+        flight = polish_flight(problem, flight_from_cells(problem, cells, 12.0))
+        refined = polish_as_flown(problem, flight)
+        if model is PAPER:
+            assert refined is flight
+            continue
+        assert refined.energy_j < 0.99 * flight.energy_j
+        assert refined.energy_j == flown_energy_j(problem, refined.waypoints_m, 12.0)
+        assert sum(refined.unresolved.values()) == 0
+        # the judge reads a result's waypoints and name
+        assert_flight_keeps(types.SimpleNamespace(algorithm="ecoflight",
+                                                  waypoints_m=refined.waypoints_m),
+                            city, problem.margin_m, problem.clearance_m)

@@ -23,7 +23,7 @@ from ecoflight_companion import energy, maps, planning
 from ecoflight_companion.planning.lattice import MOVES
 from ecoflight_companion.planning import replan, reuse
 from ecoflight_companion.planning.astar import integer_costs, lattice_search
-from ecoflight_companion.planning.clearance import lattice_steps
+from ecoflight_companion.planning.clearance import lattice_steps, lattice_walk
 from ecoflight_companion.planning.corners import is_collinear
 from ecoflight_companion.planning.problem import make_problem, path_cost
 from ecoflight_companion.planning.replan import GoalTree, reversed_costs
@@ -266,10 +266,11 @@ def assert_least_lattice_cost(city, here_m, goal_m, model, speed, result):
     by one clear leg (`reuse.any_angle_head`): a legal lattice path from here to the goal."""
     problem = make_problem(city, here_m, goal_m, model)
     kept = replan.kept_flight(reuse.flight_key(problem, speed))
-    assert np.array_equal(kept.cells, result.cells)
     if kept.table is None:
         assert_legal(problem.occ, result.cells, problem.start_cell, problem.goal_cell)
+        assert np.array_equal(kept.cells, lattice_walk(problem.to_cells(result.waypoints_m)))
         return
+    assert np.array_equal(kept.cells, result.cells)
     fresh = lattice_search(problem.occ, problem.start_cell, problem.goal_cell, kept.table)
     assert tuple(result.cells[0]) == problem.start_cell
     assert path_cost(result.cells, kept.table) == pytest.approx(fresh.cost, rel=1e-9)

@@ -60,7 +60,7 @@ from ecoflight_companion.planning.clearance import (
     _keepout_hit,
     _segment_clear,
     keepout,
-    lattice_steps,
+    lattice_walk,
 )
 from ecoflight_companion.planning.lattice import MOVES
 from ecoflight_companion.planning.problem import Problem
@@ -95,7 +95,7 @@ class AnyAngleRoute:
     """A Lazy Theta* route: its legs' ends, the lattice path along them, its cost.
 
     waypoint_cells: int64 [M, 3], the voxels the legs join, start first, goal last;
-    cells: int64 [N, 3], a legal lattice path along the legs (`clearance.lattice_steps`);
+    cells: int64 [N, 3], a legal lattice path along the legs (`clearance.lattice_walk`);
     cost: the legs' energy as the search priced it (J); expansions: nodes expanded.
     """
 
@@ -202,8 +202,7 @@ def any_angle_route(problem: Problem, speed_mps: float, *,
     if not found:
         return None
     waypoints = _trace(parent, np.asarray(problem.goal_cell, np.int64), sbx, sby)
-    legs = [lattice_steps(a, b) for a, b in zip(waypoints[:-1], waypoints[1:])]
-    cells = np.concatenate([legs[0]] + [leg[1:] for leg in legs[1:]]) if legs else waypoints
+    cells = lattice_walk(waypoints)
     goal = _flat(problem.goal_cell[0], problem.goal_cell[1], problem.goal_cell[2], sbx, sby)
     route = AnyAngleRoute(waypoints, cells, float(g[goal]), int(expansions))
     problem.memo.setdefault(ROUTES_MEMO, []).append(route)

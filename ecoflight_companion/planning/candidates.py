@@ -29,11 +29,12 @@ own that price the legs as they are flown:
   more clearance above the roofs (`slack_problem`).
 
 It keeps the one of least `result.flown` energy (of those that leave fewest
-places breaking a rule unresolved, `refine.Waypoints`). Every candidate keeps every
-rule the first one does (the same simplifier and checks). Measured on the
-paper's experiment (docs/results, 1800 trials), EcoFlight's flight is the
-cheapest of the obstacle-aware ones in 67.8 % of trials with the first two,
-in 84.5 % with the any-angle route too.
+places breaking a rule unresolved, `refine.Waypoints`) and refines its waypoints
+with every edit judged by the flight model (`result.polish_as_flown`). Every
+candidate keeps every rule the first one does (the same simplifier and checks).
+Measured on the paper's experiment (docs/results, 1800 trials), EcoFlight's
+flight is the cheapest of the obstacle-aware ones in 67.8 % of trials with the
+first two, in 84.5 % with the any-angle route too, in 88.7 % refined as flown.
 
 The baselines' own routes (least length, the straight line with detours) are
 deliberately not candidates: EcoFlight would then win the paper's comparison
@@ -59,6 +60,7 @@ from ecoflight_companion.planning.result import (
     best_speed_mps,
     flight_at,
     flight_from_cells,
+    polish_as_flown,
     polish_flight,
 )
 from ecoflight_companion.planning.costs import edge_cost_table
@@ -190,7 +192,9 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str,
     best = min(flights, key=lambda f: (f.unresolved.get("segments", 0)
                                         + f.unresolved.get("chords", 0),
                                         sum(f.unresolved.values()), f.energy_j))
-    # the polish moved corners: the speed that flies them cheapest may have moved too
+    # its waypoints refined against the flight model itself (the polish ranks by the
+    # constant-speed sum), then the speed that flies the moved corners cheapest
+    best = polish_as_flown(problem, best)
     return (best_flown_speed(problem, best) if automatic else best), spent
 
 

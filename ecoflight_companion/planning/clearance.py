@@ -398,6 +398,22 @@ def lattice_steps(a_cell: Sequence[int], b_cell: Sequence[int]) -> np.ndarray:
     return _lattice_steps(np.asarray(a_cell, dtype=np.int64), np.asarray(b_cell, dtype=np.int64))
 
 
+def lattice_walk(waypoint_cells: np.ndarray) -> np.ndarray:
+    """The lattice path through waypoints [M, 3] (voxels) along their legs: `lattice_steps`
+    of each leg, joined (legal where every leg passes the voxel rule).
+
+    Example
+    -------
+    >>> lattice_walk(np.array([(0, 0, 0), (2, 1, 0), (2, 3, 0)])).tolist()
+    [[0, 0, 0], [1, 0, 0], [1, 1, 0], [2, 1, 0], [2, 2, 0], [2, 3, 0]]
+    """
+    points = np.asarray(waypoint_cells, dtype=np.int64).reshape(-1, 3)
+    if len(points) < 2:
+        return points.copy()
+    legs = [lattice_steps(a, b) for a, b in zip(points[:-1], points[1:])]
+    return np.concatenate([legs[0]] + [leg[1:] for leg in legs[1:]])
+
+
 def segment_is_clear(occ, a_cell: Sequence[int], b_cell: Sequence[int]) -> bool:
     """Whether every voxel the segment a_cell -> b_cell touches is free in `occ` (voxel rule).
 

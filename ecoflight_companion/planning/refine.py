@@ -301,14 +301,16 @@ class _Refiner(_CellRules):
 
         return self._sweep(w, edit_at)
 
-    def polish(self, w: list, pinned: set, local_energy_j=None) -> tuple[list, bool]:
+    def polish(self, w: list, pinned: set, local_energy_j=None, steps: Sequence[int] = POLISH_STEPS,
+               rounds: int = POLISH_ROUNDS, confirm: int = 1) -> tuple[list, bool]:
         """Move corners to neighbouring voxel centres while the flight gets cheaper.
 
         Coordinate descent: each interior waypoint in turn (not a pinned one) tries
-        the 26 lattice moves of POLISH_STEPS cells (coarse to fine) and takes the
+        the 26 lattice moves of `steps` cells (coarse to fine) and takes the
         cheapest that lowers the flight's energy and keeps every rule (segments,
         chords, spacing, no collinear corner; of the POLISH_TRIES cheapest); until no
-        move helps, at most POLISH_ROUNDS sweeps per step. `local_energy_j(before [b, 3],
+        move helps, at most `rounds` sweeps per step; the `confirm` best-ranked admissible
+        moves of a corner are costed with `energy_j` and the cheapest taken if it lowers it. `local_energy_j(before [b, 3],
         candidates [n, 3], after [a, 3]) -> [n]`, the energy of the sub-path
         through each candidate up to a constant, ranks the moves in one call; the
         move taken is confirmed on the whole flight with `energy_j`.
@@ -316,8 +318,8 @@ class _Refiner(_CellRules):
         changed = False
         moves = _MOVES64
         energy_now = self.energy(w)
-        for step in POLISH_STEPS:
-            for _ in range(POLISH_ROUNDS):
+        for step in steps:
+            for _ in range(rounds):
                 improved = False
                 for k in range(1, len(w) - 1):
                     if w[k] in pinned:
@@ -350,20 +352,28 @@ class _Refiner(_CellRules):
                         scores = np.array([self.energy_j(np.vstack([before, c[None], after]))
                                            for c in metres])
                     current = scores[-1]
-                    better = np.flatnonzero(scores[:-1] < current - abs(current) * 1e-9)
+                    # with confirm > 1 the ranking is only a guide: the moves it ranks worse
+                    # are tried too, as energy_j may disagree with it
+                    better = (np.flatnonzero(scores[:-1] < current - abs(current) * 1e-9)
+                              if confirm == 1 else np.arange(len(cands)))
                     if not len(better):
                         continue
                     was_ok = self._chord_status(w, (k, k))
                     order = better[np.argsort(scores[better], kind="stable")]
+                    found, tried = None, 0
                     for i in order[:POLISH_TRIES]:
                         c = tuple(int(v) for v in cands[i])
                         if c in w or not self._splice_ok(w, k, k, [c], was_ok):
                             continue
                         trial = w[:k] + [c] + w[k + 1:]
                         energy = self.energy(trial)
-                        if energy < energy_now:
-                            w, energy_now, improved, changed = trial, energy, True, True
-                        break  # the best admissible move is taken or refused: next corner
+                        if energy < energy_now and (found is None or energy < found[1]):
+                            found = trial, energy
+                        tried += 1
+                        if tried == confirm:
+                            break  # the best of the admissible moves tried, or none: next corner
+                    if found is not None:
+                        (w, energy_now), improved, changed = found, True, True
                 if not improved:
                     break
         return w, changed
@@ -399,12 +409,17 @@ def refine_waypoints(
     max_offset_m: float = COLLINEAR_OFFSET_M,
     local_energy_j: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray] | None = None,
     polish: bool = True,
+    polish_steps: Sequence[int] = POLISH_STEPS,
+    polish_rounds: int = POLISH_ROUNDS,
+    polish_confirm: int = 1,
 ) -> Waypoints:
     """Steps 2-6 of `waypoints.flight_cells` on waypoints already made (voxel cells [M, 3] whose
     segments pass both rules): tidy, repair, and (`polish`) polish them.
 
-    `pinned_cells` are waypoints to keep (see `waypoints.flight_cells`). Returns `Waypoints`
-    (its `simplified` is M).
+    `pinned_cells` are waypoints to keep (see `waypoints.flight_cells`); `polish_steps` and
+    `polish_rounds` the polish's step sizes (cells) and sweeps per step, `polish_confirm` how
+    many of a corner's best-ranked moves it costs with `energy_j` (`_Refiner.polish`).
+    Returns `Waypoints` (its `simplified` is M).
     """
     w = [tuple(int(v) for v in c) for c in np.asarray(waypoint_cells, dtype=np.int64)]
     refiner = _Refiner(occ, keepout, energy_j, to_metres, acceptance_radius_m, max_turn_deg,
@@ -423,7 +438,8 @@ def refine_waypoints(
             continue
         if not polish or round_ == REFINE_ROUNDS:
             break
-        w, polished = refiner.polish(w, pinned, local_energy_j)
+        w, polished = refiner.polish(w, pinned, local_energy_j, polish_steps, polish_rounds,
+                                     polish_confirm)
         polish = False  # once; then tidy and repair once more if it moved anything
         if not polished:
             break

@@ -14,7 +14,8 @@ model's legs with their acceleration, corner speeds and stop at the goal,
 model, which has none, by its own constant-speed `path_energy_j`). The
 simplification and polish rank their edits with the model's fast
 constant-speed sum; which flight is returned, and the energy reported, is
-the flight model's.
+the flight model's. EcoFlight then refines the flight it chose with every
+edit judged by the flight model (`polish_as_flown`).
 """
 
 from __future__ import annotations
@@ -37,6 +38,14 @@ from ecoflight_companion.planning.waypoints import flight_cells
 
 #: Speeds scanned over the profile's range before the flown speed is refined.
 FLOWN_SPEED_SCAN = 13
+#: `polish_as_flown`'s step sizes (cells, coarse to fine), sweeps per step, and how many of
+#: a corner's moves, best first by the constant-speed sum, it flies (the flight model)
+#: before it takes the cheapest. On the rotorcraft's 180 trials 0-19 of docs/results,
+#: EcoFlight won 87.2 % so (81.7 % without), 90.0 % flying every move, which on the bundled
+#: city's demo route took 405 more flight-model runs per plan where this takes 55 (of 170).
+FLOWN_POLISH_STEPS = (4, 2, 1)
+FLOWN_POLISH_ROUNDS = 2
+FLOWN_POLISH_CONFIRM = 4
 
 
 def flown(model: EnergyModel, waypoints_m: np.ndarray, speed_mps: float, *,
@@ -319,6 +328,44 @@ def polish_flight(problem: Problem, flight: Flight) -> Flight:
         return dataclasses.replace(flight, polished=True)
     return dataclasses.replace(flight, waypoints_m=waypoints, energy_j=energy,
                                unresolved=made.unresolved, polished=True)
+
+
+def polish_as_flown(problem: Problem, flight: Flight) -> Flight:
+    """`flight` refined again (`refine.refine_waypoints`: tidy, repair, prune, polish) with
+    every edit judged by the flight model (`flown`) at its speed; never dearer as flown, and
+    no rule left unresolved more often.
+
+    `polish_flight` ranks and takes its edits by the model's constant-speed sum, which
+    prices a corner by its change of velocity alone; the flight model also charges the
+    slowing for the turn, the speeding up after it, and a climb held to the vertical
+    limit (issue 14: on the bundled city's docstring route it moved the first corner
+    8 m on and 2 m up, 2.9 % cheaper as flown). Each move tried is one flight-model run
+    (about 0.3 ms), so EcoFlight refines only the flight it chose, flying the
+    FLOWN_POLISH_CONFIRM best-ranked moves of a corner;
+    a model without a power curve (the paper's) is flown as its constant-speed sum, which
+    `polish_flight` has minimised already: unchanged.
+    """
+    if len(flight.waypoints_m) <= 2 or not hasattr(problem.model, "power_w"):
+        return flight
+    speed = flight.speed_mps
+
+    def energy_j(points_m: np.ndarray) -> float:
+        return flown_energy_j(problem, points_m, speed)
+
+    made = refine_waypoints(problem.to_cells(flight.waypoints_m), problem.asked_occ,
+                            problem.keepout_rule, energy_j, problem.to_metres,
+                            pinned_cells=flight.pinned_cells,
+                            acceptance_radius_m=problem.acceptance_radius_m,
+                            local_energy_j=_local_energy(problem, speed),
+                            polish_steps=FLOWN_POLISH_STEPS, polish_rounds=FLOWN_POLISH_ROUNDS,
+                            polish_confirm=FLOWN_POLISH_CONFIRM)
+    waypoints = problem.to_metres(made.cells)
+    energy = flown_energy_j(problem, waypoints, speed)
+    if energy >= flight.energy_j or any(count > flight.unresolved.get(name, 0)
+                                        for name, count in made.unresolved.items()):
+        return flight
+    return dataclasses.replace(flight, waypoints_m=waypoints, energy_j=energy,
+                               unresolved=made.unresolved)
 
 
 def flight_at_best_speed(problem: Problem, cells: np.ndarray, *,

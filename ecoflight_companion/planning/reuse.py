@@ -48,7 +48,7 @@ import numpy as np
 
 from ecoflight_companion.planning import replan
 from ecoflight_companion.planning.any_angle import any_angle_route, searched_route, slack_problem
-from ecoflight_companion.planning.clearance import lattice_steps, segment_is_clear
+from ecoflight_companion.planning.clearance import lattice_steps, lattice_walk, segment_is_clear
 from ecoflight_companion.planning.problem import Problem
 from ecoflight_companion.planning.refine import refine_waypoints
 from ecoflight_companion.planning.result import (
@@ -71,7 +71,8 @@ class KeptFlight:
 
     table: the cost table the route was searched with (its kept tree answers again), or
         None for the any-angle route (`any_angle`, searched again at `speed_mps`);
-    cells: the flown lattice path, int64 [N, 3];
+    cells: the flown lattice path, int64 [N, 3] (for the any-angle route, the walk along
+        its waypoints' legs, `clearance.lattice_walk`);
     waypoint_cells: the flight's waypoints as voxels, int64 [M, 3];
     speed_mps: its cruise speed; unresolved: its `Flight.unresolved` (a rebuilt flight may
     leave no more of any rule).
@@ -260,10 +261,12 @@ def replan_flight(problem: Problem, speed: float | str) -> PlanResult | None:
 
 
 def _kept(problem: Problem, flight: Flight, table: np.ndarray | None) -> KeptFlight:
-    waypoint_cells = problem.to_cells(flight.waypoints_m)
-    return KeptFlight(table, np.asarray(flight.cells, dtype=np.int64),
-                      np.asarray(waypoint_cells, dtype=np.int64), float(flight.speed_mps),
-                      dict(flight.unresolved))
+    waypoint_cells = np.asarray(problem.to_cells(flight.waypoints_m), dtype=np.int64)
+    # an any-angle flight is its legs (its corners may have moved off the searched route:
+    # `result.polish_as_flown`), a table's route its least-cost lattice path
+    cells = lattice_walk(waypoint_cells) if table is None else flight.cells
+    return KeptFlight(table, np.asarray(cells, dtype=np.int64), waypoint_cells,
+                      float(flight.speed_mps), dict(flight.unresolved))
 
 
 def remember(asked: Problem, speed: float | str, result: PlanResult, problem: Problem) -> None:
