@@ -24,6 +24,7 @@ from ecoflight_companion.planning.lattice import MOVES
 from ecoflight_companion.planning.problem import make_problem
 from ecoflight_companion.planning.result import (
     flight_from_cells,
+    flight_from_waypoints,
     flown_energy_j,
     polish_as_flown,
     polish_flight,
@@ -129,6 +130,26 @@ def test_every_leg_keeps_the_margin_by_distance_and_the_lattice_path_is_legal(
     lattice = lattice_search(occ, problem.start_cell, problem.goal_cell,
                              problem.energy_table(9.0))
     assert route.cost <= heuristic_weight(occ) * lattice.cost
+
+
+def test_the_flight_of_a_route_s_own_corners_keeps_every_rule_and_counts_a_blocked_leg():
+    """`result.flight_from_waypoints`: an any-angle route's corners as waypoints, tidied
+    and repaired; every leg and corner cut clear by the independent judge, nothing
+    unresolved; a leg through a building (start to goal straight) counted, not hidden."""
+    city = metric_city(1.0, 1.0, 3, size_m=(80.0, 70.0), height_m=30.0, density=0.4)
+    occ = maps.occupancy(city, 2.0, 1.0)
+    start, goal = low_point(city, occ, 0, 8, 0, 8), low_point(city, occ, 72, 80, 62, 70)
+    problem = make_problem(city, start, goal, ROTORCRAFT)
+    route = any_angle_route(problem, 9.0)
+    flight = flight_from_waypoints(problem, route.cells, route.waypoint_cells, 9.0)
+    assert sum(flight.unresolved.values()) == 0
+    assert flight.energy_j == flown_energy_j(problem, flight.waypoints_m, 9.0)
+    assert_flight_keeps(types.SimpleNamespace(algorithm="ecoflight",
+                                              waypoints_m=flight.waypoints_m),
+                        city, problem.margin_m, problem.clearance_m)
+    straight = route.waypoint_cells[[0, -1]]
+    blocked = flight_from_waypoints(problem, route.cells, straight, 9.0)
+    assert blocked.unresolved["segments"] > 0
 
 
 def test_no_candidate_on_a_grid_above_the_limit_or_without_a_path():

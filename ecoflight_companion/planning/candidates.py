@@ -26,7 +26,8 @@ own that price the legs as they are flown:
   lattice and rules): straight legs between any two voxels in clear sight, each
   priced by the model as the one leg it is (on grids up to
   `any_angle.ANY_ANGLE_MAX_VOXELS`), searched keeping `any_angle.TRACKING_SLACK_M`
-  more clearance above the roofs (`slack_problem`).
+  more clearance above the roofs (`slack_problem`), and flown two ways: its legs'
+  ends as waypoints, and its lattice walk string-pulled like any lattice path.
 
 It keeps the one of least `result.flown` energy (of those that leave fewest
 places breaking a rule unresolved, `refine.Waypoints`) and refines its waypoints
@@ -34,7 +35,8 @@ with every edit judged by the flight model (`result.polish_as_flown`). Every
 candidate keeps every rule the first one does (the same simplifier and checks).
 Measured on the paper's experiment (docs/results, 1800 trials), EcoFlight's
 flight is the cheapest of the obstacle-aware ones in 67.8 % of trials with the
-first two, in 84.5 % with the any-angle route too, in 88.7 % refined as flown.
+first two, in 84.5 % with the any-angle route too, 88.7 % refined as flown, 90.7 %
+with the any-angle route flown both ways.
 
 The baselines' own routes (least length, the straight line with detours) are
 deliberately not candidates: EcoFlight would then win the paper's comparison
@@ -60,6 +62,7 @@ from ecoflight_companion.planning.result import (
     best_speed_mps,
     flight_at,
     flight_from_cells,
+    flight_from_waypoints,
     polish_as_flown,
     polish_flight,
 )
@@ -147,7 +150,7 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str,
     The candidate routes are flown as `flight` was: at the fixed speed
     (`result.flight_from_cells`), or with "auto" at their own best speed
     (`result.flight_at_best_speed`; the any-angle route searched at the speed `flight`
-    flies best and simplified at the speed best for its legs; `flight` gets
+    flies best and its two flights made at the speed best for its legs; `flight` gets
     `result.best_flown_speed`); every flight is polished
     (`result.polish_flight`) and the cheapest of those with fewest rules unresolved is
     returned (with "auto", at the speed that flies its polished waypoints cheapest).
@@ -185,7 +188,7 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str,
     angle = any_angle_route(slack_problem(problem), angle_mps)
     if angle is not None:
         spent += angle.expansions
-        flights.append(_any_angle_flight(problem, angle, angle_mps, automatic))
+        flights += _any_angle_flights(problem, angle, angle_mps, automatic)
     flights = [polish_flight(problem, f) for f in flights]
     # a flight whose every segment and corner cut is clear before one that is not, then
     # the one that leaves fewest places unresolved, then energy
@@ -198,15 +201,19 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str,
     return (best_flown_speed(problem, best) if automatic else best), spent
 
 
-def _any_angle_flight(problem: Problem, route: AnyAngleRoute, speed_mps: float,
-                      automatic: bool) -> Flight:
-    """The any-angle route's flight: at `speed_mps`, or (automatic) simplified at the
-    speed best for its legs and then flown at its best flown speed. (Its lattice path
-    steps along the legs cell by cell: the legs, not those cells, say what speed suits.)"""
-    if not automatic:
-        return flight_from_cells(problem, route.cells, speed_mps)
-    legs_mps = best_speed_mps(problem, problem.to_metres(route.waypoint_cells))
-    return best_flown_speed(problem, flight_from_cells(problem, route.cells, legs_mps))
+def _any_angle_flights(problem: Problem, route: AnyAngleRoute, speed_mps: float,
+                       automatic: bool) -> list[Flight]:
+    """The any-angle route's two flights: its legs' ends as waypoints
+    (`result.flight_from_waypoints`), and its lattice walk string-pulled like any lattice
+    path (`result.flight_from_cells`: other corners, sometimes cheaper as flown; on the
+    paper's trials 0-19 the two together won 90.0 %, the legs alone 85.8 %, the walk alone
+    86.9 %). At `speed_mps`, or (automatic) made at the speed best for its legs and then
+    flown at their best flown speed."""
+    made_mps = best_speed_mps(problem, problem.to_metres(route.waypoint_cells)) if automatic \
+        else speed_mps
+    flights = [flight_from_waypoints(problem, route.cells, route.waypoint_cells, made_mps),
+               flight_from_cells(problem, route.cells, made_mps)]
+    return [best_flown_speed(problem, f) for f in flights] if automatic else flights
 
 
 __all__ = ["least_energy_flight", "flown_legs_route", "legs_route_at", "LegsRoute", "leg_table",

@@ -36,8 +36,11 @@ from ecoflight_companion.energy.vehicle_limits import profile_limits
 from ecoflight_companion.planning.refine import refine_waypoints
 from ecoflight_companion.planning.waypoints import flight_cells
 
-#: Speeds scanned over the profile's range before the flown speed is refined.
+#: Speeds scanned over the profile's range before the flown speed is refined, and how close
+#: (m/s) the refinement gets: 1 mm/s off moves the energy 1e-6 of itself on the bundled
+#: city's demo route, and each step is a flight-model run (1e-5 took 30 more per plan).
 FLOWN_SPEED_SCAN = 13
+FLOWN_SPEED_XTOL_MPS = 1e-3
 #: `polish_as_flown`'s step sizes (cells, coarse to fine), sweeps per step, and how many of
 #: a corner's moves, best first by the constant-speed sum, it flies (the flight model)
 #: before it takes the cheapest. On the rotorcraft's 180 trials 0-19 of docs/results,
@@ -310,6 +313,23 @@ def flight_from_cells(problem: Problem, cells: np.ndarray, speed_mps: float, *,
     return Flight(cells, waypoints, float(speed_mps), after, made.unresolved, pins, polish)
 
 
+def flight_from_waypoints(problem: Problem, cells: np.ndarray, waypoint_cells: np.ndarray,
+                          speed_mps: float) -> Flight:
+    """The flight of waypoints whose legs already pass both rules (an any-angle route's,
+    `cells` the lattice walk along them), tidied and repaired as `flight_from_cells` does
+    after its string pulling (`refine.refine_waypoints`, no polish), and its energy.
+
+    A leg that does not pass is counted in `Flight.unresolved["segments"]`, never flown.
+    """
+    made = refine_waypoints(waypoint_cells, problem.asked_occ, problem.keepout_rule,
+                            _path_energy(problem, speed_mps), problem.to_metres,
+                            acceptance_radius_m=problem.acceptance_radius_m,
+                            local_energy_j=_local_energy(problem, speed_mps), polish=False)
+    waypoints = problem.to_metres(made.cells)
+    return Flight(cells, waypoints, float(speed_mps), flown_energy_j(problem, waypoints, speed_mps),
+                  made.unresolved)
+
+
 def polish_flight(problem: Problem, flight: Flight) -> Flight:
     """`flight` with its corners polished (`refine.refine_waypoints`): never dearer
     as flown (a polish the flight model prices higher is not taken)."""
@@ -414,7 +434,7 @@ def best_flown_speed(problem: Problem, flight: Flight) -> Flight:
     best = int(np.argmin([energy(v) for v in scan]))
     low, high = scan[max(best - 1, 0)], scan[min(best + 1, len(scan) - 1)]
     found = minimize_scalar(energy, bounds=(low, high), method="bounded",
-                            options={"xatol": 1e-5})
+                            options={"xatol": FLOWN_SPEED_XTOL_MPS})
     if not found.fun < flight.energy_j:
         return flight
     return dataclasses.replace(flight, speed_mps=float(found.x), energy_j=float(found.fun))
