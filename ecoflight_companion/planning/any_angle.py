@@ -155,6 +155,15 @@ def heuristic_weight(occ: Occupancy) -> float:
     return 1.0 if occ.nx * occ.ny * occ.nz <= UNWEIGHTED_MAX_VOXELS else HEURISTIC_WEIGHT
 
 
+def searchable(problem: Problem, max_voxels: int = ANY_ANGLE_MAX_VOXELS) -> bool:
+    """Whether `any_angle_route` searches this problem: not widened (its climb and descent
+    are pinned lattice columns), on a grid of at most `max_voxels`. (Ask before building
+    `slack_problem`: its keep-out rule took 0.09 s on the Malmö map, where no search follows.)"""
+    occ = problem.occ
+    return (problem.lead_in is None and problem.lead_out is None
+            and occ.nx * occ.ny * occ.nz <= max_voxels)
+
+
 def any_angle_route(problem: Problem, speed_mps: float, *,
                     max_voxels: int = ANY_ANGLE_MAX_VOXELS) -> AnyAngleRoute | None:
     """EcoFlight's any-angle route from start to goal at `speed_mps` (Lazy Theta*).
@@ -182,9 +191,7 @@ def any_angle_route(problem: Problem, speed_mps: float, *,
     [[2, 2, 5], [55, 30, 5]]
     """
     occ = problem.occ
-    if problem.lead_in is not None or problem.lead_out is not None:
-        return None
-    if occ.nx * occ.ny * occ.nz > max_voxels:
+    if not searchable(problem, max_voxels):
         return None
     per_m, layer_cells = leg_energy_per_m(problem, speed_mps)
     rule = problem.keepout_rule
@@ -388,4 +395,5 @@ def _trace(parent, goal, sbx, sby):
     return out
 
 
-__all__ = ["any_angle_route", "searched_route", "slack_problem", "leg_energy_per_m", "AnyAngleRoute", "ANY_ANGLE_MAX_VOXELS"]
+__all__ = ["any_angle_route", "searchable", "searched_route", "slack_problem", "leg_energy_per_m",
+           "heuristic_weight", "AnyAngleRoute", "ANY_ANGLE_MAX_VOXELS"]

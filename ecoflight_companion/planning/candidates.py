@@ -52,6 +52,7 @@ import numpy as np
 from ecoflight_companion.planning.any_angle import (
     AnyAngleRoute,
     any_angle_route,
+    searchable,
     slack_problem,
 )
 from ecoflight_companion.planning.lattice import MOVES
@@ -185,7 +186,7 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str,
     # priced at the speed EcoFlight's own flight flies best (a leg's cost per metre depends
     # on it: a steep descent at a fast cruise is slowed to the descent limit)
     angle_mps = flights[0].speed_mps
-    angle = any_angle_route(slack_problem(problem), angle_mps)
+    angle = any_angle_route(slack_problem(problem), angle_mps) if searchable(problem) else None
     if angle is not None:
         spent += angle.expansions
         flights += _any_angle_flights(problem, angle, angle_mps, automatic)

@@ -301,19 +301,21 @@ class _Refiner(_CellRules):
 
         return self._sweep(w, edit_at)
 
-    def polish(self, w: list, pinned: set, local_energy_j=None, steps: Sequence[int] = POLISH_STEPS,
-               rounds: int = POLISH_ROUNDS, confirm: int = 1) -> tuple[list, bool]:
+    def polish(self, w: list, pinned: set, local_energy_j=None,
+               steps: Sequence[int] = POLISH_STEPS, rounds: int = POLISH_ROUNDS,
+               confirm: int = 1) -> tuple[list, bool]:
         """Move corners to neighbouring voxel centres while the flight gets cheaper.
 
         Coordinate descent: each interior waypoint in turn (not a pinned one) tries
         the 26 lattice moves of `steps` cells (coarse to fine) and takes the
         cheapest that lowers the flight's energy and keeps every rule (segments,
         chords, spacing, no collinear corner; of the POLISH_TRIES cheapest); until no
-        move helps, at most `rounds` sweeps per step; the `confirm` best-ranked admissible
-        moves of a corner are costed with `energy_j` and the cheapest taken if it lowers it. `local_energy_j(before [b, 3],
+        move helps, at most `rounds` sweeps per step. `local_energy_j(before [b, 3],
         candidates [n, 3], after [a, 3]) -> [n]`, the energy of the sub-path
         through each candidate up to a constant, ranks the moves in one call; the
-        move taken is confirmed on the whole flight with `energy_j`.
+        `confirm` best-ranked admissible moves of a corner are costed on the whole flight
+        with `energy_j`, and the cheapest is taken if it lowers it (with confirm 1, only
+        moves the ranking finds cheaper are tried).
         """
         changed = False
         moves = _MOVES64

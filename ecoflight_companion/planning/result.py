@@ -326,8 +326,8 @@ def flight_from_waypoints(problem: Problem, cells: np.ndarray, waypoint_cells: n
                             acceptance_radius_m=problem.acceptance_radius_m,
                             local_energy_j=_local_energy(problem, speed_mps), polish=False)
     waypoints = problem.to_metres(made.cells)
-    return Flight(cells, waypoints, float(speed_mps), flown_energy_j(problem, waypoints, speed_mps),
-                  made.unresolved)
+    return Flight(cells, waypoints, float(speed_mps),
+                  flown_energy_j(problem, waypoints, speed_mps), made.unresolved)
 
 
 def polish_flight(problem: Problem, flight: Flight) -> Flight:
@@ -335,19 +335,27 @@ def polish_flight(problem: Problem, flight: Flight) -> Flight:
     as flown (a polish the flight model prices higher is not taken)."""
     if flight.polished or len(flight.waypoints_m) <= 2:
         return flight
-    speed = flight.speed_mps
-    rule = problem.keepout_rule
-    cells = problem.to_cells(flight.waypoints_m)
-    made = refine_waypoints(cells, problem.asked_occ, rule, _path_energy(problem, speed),
-                            problem.to_metres, pinned_cells=flight.pinned_cells,
-                            acceptance_radius_m=problem.acceptance_radius_m,
-                            local_energy_j=_local_energy(problem, speed), polish=True)
-    waypoints = problem.to_metres(made.cells)
-    energy = flown_energy_j(problem, waypoints, speed)
+    waypoints, energy, unresolved = _refined(problem, flight,
+                                             _path_energy(problem, flight.speed_mps))
     if energy > flight.energy_j:  # every move lowers the constant-speed sum; not always this
         return dataclasses.replace(flight, polished=True)
     return dataclasses.replace(flight, waypoints_m=waypoints, energy_j=energy,
-                               unresolved=made.unresolved, polished=True)
+                               unresolved=unresolved, polished=True)
+
+
+def _refined(problem: Problem, flight: Flight, energy_j, **polish) -> tuple[np.ndarray, float,
+                                                                            dict]:
+    """`flight`'s waypoints refined (`refine.refine_waypoints` with `polish` options), its
+    edits ranked by the constant-speed sum and judged by `energy_j`: (waypoints m, their
+    flown energy J, unresolved)."""
+    speed = flight.speed_mps
+    made = refine_waypoints(problem.to_cells(flight.waypoints_m), problem.asked_occ,
+                            problem.keepout_rule, energy_j, problem.to_metres,
+                            pinned_cells=flight.pinned_cells,
+                            acceptance_radius_m=problem.acceptance_radius_m,
+                            local_energy_j=_local_energy(problem, speed), **polish)
+    waypoints = problem.to_metres(made.cells)
+    return waypoints, flown_energy_j(problem, waypoints, speed), made.unresolved
 
 
 def polish_as_flown(problem: Problem, flight: Flight) -> Flight:
@@ -372,20 +380,14 @@ def polish_as_flown(problem: Problem, flight: Flight) -> Flight:
     def energy_j(points_m: np.ndarray) -> float:
         return flown_energy_j(problem, points_m, speed)
 
-    made = refine_waypoints(problem.to_cells(flight.waypoints_m), problem.asked_occ,
-                            problem.keepout_rule, energy_j, problem.to_metres,
-                            pinned_cells=flight.pinned_cells,
-                            acceptance_radius_m=problem.acceptance_radius_m,
-                            local_energy_j=_local_energy(problem, speed),
-                            polish_steps=FLOWN_POLISH_STEPS, polish_rounds=FLOWN_POLISH_ROUNDS,
-                            polish_confirm=FLOWN_POLISH_CONFIRM)
-    waypoints = problem.to_metres(made.cells)
-    energy = flown_energy_j(problem, waypoints, speed)
+    waypoints, energy, unresolved = _refined(
+        problem, flight, energy_j, polish_steps=FLOWN_POLISH_STEPS,
+        polish_rounds=FLOWN_POLISH_ROUNDS, polish_confirm=FLOWN_POLISH_CONFIRM)
     if energy >= flight.energy_j or any(count > flight.unresolved.get(name, 0)
-                                        for name, count in made.unresolved.items()):
+                                        for name, count in unresolved.items()):
         return flight
     return dataclasses.replace(flight, waypoints_m=waypoints, energy_j=energy,
-                               unresolved=made.unresolved)
+                               unresolved=unresolved)
 
 
 def flight_at_best_speed(problem: Problem, cells: np.ndarray, *,
