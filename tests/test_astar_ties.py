@@ -339,7 +339,7 @@ def test_a_g_score_near_overflow_reruns_at_lower_precision(monkeypatch):
     search_box = astar._search_box
 
     def counted(*args):
-        calls.append(args[-1])
+        calls.append(args[-2])  # g_limit
         return search_box(*args)
 
     monkeypatch.setattr(astar, "_search_box", counted)

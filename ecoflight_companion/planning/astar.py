@@ -254,7 +254,7 @@ def _unflat(idx, sbx, sby):
 
 @njit(cache=True, nogil=True)
 def _search_box(min_free, max_free, box, cost, moves, needs, vx, vy, vz, w, corr, q, start, goal,
-                state, g, where, keys, size, bricks, expand_goal, limit, g_limit):
+                state, g, where, keys, size, bricks, expand_goal, limit, g_limit, rekey):
     """A* inside box = (x0, x1, y0, y1, z0, z1, sbx, sby); voxels outside are blocked.
 
     start/goal: global (ix, iy, iz); cost: int64 [layers, 26] from `integer_costs`;
@@ -265,8 +265,9 @@ def _search_box(min_free, max_free, box, cost, moves, needs, vx, vy, vz, w, corr
     first `size` are in use; bricks: zeroed uint8, one per brick (flat index >> 9).
 
     size 0 starts a search at `start`. size > 0 resumes the search these arrays
-    hold (same start, same costs) towards a new `goal`: every open entry is re-keyed
-    with the heuristic towards it and the heap rebuilt. The closed nodes keep their
+    hold (same start, same costs): towards the goal it was stopped on as it is, or, with
+    `rekey`, towards a new `goal`: every open entry is re-keyed with the heuristic
+    towards it and the heap rebuilt. The closed nodes keep their
     g, exact because every heuristic here is consistent, and the heap is the open
     frontier around them, so the resumed A* is the A* of the new goal started with
     those nodes closed. For that the goal, when popped, is expanded before returning
@@ -307,7 +308,7 @@ def _search_box(min_free, max_free, box, cost, moves, needs, vx, vy, vz, w, corr
         if bricks[s >> 9] == 0:
             bricks[s >> 9] = 1
             touched += 1
-    else:  # a new goal: re-key every open node, then heapify bottom-up
+    elif rekey:  # a new goal: re-key every open node, then heapify bottom-up
         for p in range(size):
             n = keys[2 * p + 1] & _NODE_MASK
             lx, ly, lz = _unflat(n, sbx, sby)
@@ -543,7 +544,7 @@ def lattice_search(
         t, expansions, _, _, _ = _search_box(
             occ.min_free_iz, occ.max_free_iz, box_arr, int_table, _MOVES64, _NEEDS,
             *heuristic_tables(int_table, heuristic), start, goal, state, g, where, keys, 0,
-            bricks, False, int(max_expansions), int(g_limit),
+            bricks, False, int(max_expansions), int(g_limit), False,
         )
         if t != -3:
             break

@@ -126,6 +126,7 @@ class ResumableSearch:
         self.state, self.g, self.where, self.keys, self.bricks = astar.search_arrays(volume)
         self.size = 0  # open entries of the heap
         self.touched = 0  # bricks of the arrays written (their pages are resident)
+        self.aimed_at: tuple[int, ...] | None = None  # the target the open list is keyed to
         self.exhausted = False  # every voxel connected to the root is closed
         self.broken = False  # a g passed g_limit: the search cannot go on
 
@@ -156,11 +157,15 @@ class ResumableSearch:
         if self.exhausted:
             return NO_PATH, 0
         occ = self.occ
+        aim = tuple(int(c) for c in target)
+        # Re-key the open list only for a new target: a search stopped at a limit and
+        # resumed towards the same one goes on from its heap as it is (the same pops).
         code, expansions, self.keys, self.size, touched = astar._search_box(
             occ.min_free_iz, occ.max_free_iz, self.box, self.costs, astar._MOVES64,
             astar._NEEDS, *self.heuristic, self.root, target,
             self.state, self.g, self.where, self.keys, self.size, self.bricks, True,
-            int(limit), int(self.g_limit))
+            int(limit), int(self.g_limit), aim != self.aimed_at)
+        self.aimed_at = aim
         self.touched += touched
         if code == -3:
             self.broken = True
