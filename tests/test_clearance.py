@@ -241,6 +241,29 @@ def test_keepout_agrees_with_the_judge_on_random_segments():
     assert checked > 900
 
 
+def test_keepout_passing_blocks_at_once_agrees_with_the_judge_on_long_sloped_segments():
+    # Low roofs, a few towers: long segments, climbing or descending over them, pass whole
+    # blocks of 8 and 64 columns a side at once where the part of them above the block is
+    # high enough (`Keepout.block_tops`); the judge looks at every column.
+    rng = np.random.default_rng(12)
+    heights = np.where(rng.random((150, 170)) < 0.35, rng.uniform(2.0, 12.0, (150, 170)), 0.0)
+    heights[rng.integers(0, 150, 10), rng.integers(0, 170, 10)] = 40.0
+    city = maps.ObstacleMap(heights.astype(np.float32), 1.0, ceiling_agl=60.0)
+    rule, boxes = keepout(city, 2.0, 1.0), columns(city)
+    verdicts = []
+    for _ in range(400):
+        a = rng.uniform((0, 0, 0), (170, 150, 50))
+        b = rng.uniform((0, 0, 0), (170, 150, 50))
+        if np.hypot(*(b - a)[:2]) < 64:
+            continue
+        gap = least_gap(a, b, boxes, 1.0, 2.0)
+        if abs(gap - 1.0) < 1e-6:
+            continue  # on the boundary: either answer is right
+        assert rule.segment_is_clear(a, b) == (gap >= 1.0), (a, b)
+        verdicts.append(gap >= 1.0)
+    assert 40 < sum(verdicts) < len(verdicts) - 40
+
+
 def test_every_lattice_move_keeps_the_clearance_by_distance():
     """What the simplifier relies on: a legal lattice move passes the distance rule."""
     from ecoflight_companion.planning.lattice import MOVES

@@ -69,6 +69,41 @@ def test_segment_is_clear_against_a_real_occupancy():
     assert not segment_is_clear(occ, (1, 5, 8), (25, 5, 8))  # leaves the grid
 
 
+def test_the_voxel_rule_passing_blocks_at_once_judges_as_voxel_by_voxel():
+    # Low blocks, some towers, room above: long segments pass many 8 x 8 blocks of columns at
+    # once (`clearance.voxel_blocks`); each verdict must be that of every voxel it touches.
+    rng = np.random.default_rng(4)
+    heights = np.where(rng.random((90, 130)) < 0.3, rng.uniform(2.0, 9.0, (90, 130)), 0.0)
+    heights[rng.integers(0, 90, 12), rng.integers(0, 130, 12)] = 30.0
+    city = maps.ObstacleMap(heights.astype(np.float32), 1.0, ceiling_agl=24.0)
+    occ = maps.occupancy(city, clearance_m=1.0, margin_m=0.0)
+    verdicts = []
+    for _ in range(3000):
+        a = rng.integers((0, 0, 0), (occ.nx, occ.ny, occ.nz))
+        b = rng.integers((0, 0, 0), (occ.nx, occ.ny, occ.nz))
+        if rng.random() < 0.5:
+            b[2] = a[2]  # level, as most legs are
+        if rng.random() < 0.2:
+            b[:2] = a[:2] + (b[0] - a[0]) * np.array([1, 1 if rng.random() < 0.5 else -1])
+            if not (0 <= b[1] < occ.ny and 0 <= b[0] < occ.nx):
+                continue  # exactly diagonal: crossings at columns' corners
+        voxels = supercover(a, b)
+        by_voxel = bool(occ.is_free(voxels[:, 0], voxels[:, 1], voxels[:, 2]).all())
+        assert segment_is_clear(occ, a, b) == by_voxel, (a, b)
+        verdicts.append((by_voxel, max(abs(b[0] - a[0]), abs(b[1] - a[1]))))
+    assert sum(clear and reach >= 32 for clear, reach in verdicts) > 200
+    assert sum(not clear and reach >= 32 for clear, reach in verdicts) > 200
+    # A diagonal crosses its columns' corners where it leaves a block: it touches the
+    # column beside the corner, which lies past the part the blocks passed.
+    for corner in (7, 15, 23):
+        heights = np.zeros((48, 48), np.float32)
+        heights[corner + 1, corner] = 20.0
+        occ = maps.occupancy(maps.ObstacleMap(heights, 1.0, ceiling_agl=24.0), 1.0, 0.0)
+        assert not segment_is_clear(occ, (0, 0, 4), (40, 40, 4))
+        assert segment_is_clear(occ, (0, 1, 4), (39, 40, 4)) == bool(
+            occ.is_free(*supercover((0, 1, 4), (39, 40, 4)).T).all())
+
+
 def test_simplify_keeps_clearance_and_never_raises_energy():
     city = maps.ObstacleMap(maps.random_city(60, 60, 20, 0.35, seed=3).heights, 1.0,
                             ceiling_agl=28.0)

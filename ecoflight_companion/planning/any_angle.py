@@ -61,6 +61,7 @@ from ecoflight_companion.planning.clearance import (
     _segment_clear,
     keepout,
     lattice_walk,
+    voxel_blocks,
 )
 from ecoflight_companion.planning.lattice import MOVES
 from ecoflight_companion.planning.problem import Problem
@@ -202,7 +203,8 @@ def any_angle_route(problem: Problem, speed_mps: float, *,
     parent = fresh_pages(volume, np.int64)
     res, vres = float(problem.map.resolution), float(problem.map.vertical_resolution)
     found, expansions = _lazy_theta(
-        occ.min_free_iz, occ.max_free_iz, occ.nz, np.asarray(problem.start_cell, np.int64),
+        occ.min_free_iz, occ.max_free_iz, occ.nz, *voxel_blocks(occ),
+        np.asarray(problem.start_cell, np.int64),
         np.asarray(problem.goal_cell, np.int64), res, vres, per_m, float(layer_cells),
         rule.tops, rule.block_tops, float(rule.margin_m), float(rule.clearance_m),
         GEOMETRY_EPS_M, _MOVES64, state, g, parent, heuristic_weight(occ), sbx, sby)
@@ -311,8 +313,9 @@ def _pop(keys, nodes, size):
 
 
 @njit(cache=True, nogil=True)
-def _lazy_theta(min_free, max_free, nz, start, goal, res, vres, per_m, layer_cells, tops,
-                block_tops, margin, clearance, eps, moves, state, g, parent, weight, sbx, sby):
+def _lazy_theta(min_free, max_free, nz, block_lo, block_hi, start, goal, res, vres, per_m,
+                layer_cells, tops, block_tops, margin, clearance, eps, moves, state, g, parent,
+                weight, sbx, sby):
     """Lazy Theta* from start to goal; (found, expansions). state: 0 unseen, 1 open,
     2 closed; g and parent (a flat voxel index, `astar._flat`) are valid where state > 0."""
     ny, nx = min_free.shape
@@ -338,10 +341,10 @@ def _lazy_theta(min_free, max_free, nz, start, goal, res, vres, per_m, layer_cel
         if p != s:  # (a lattice neighbour as parent too: the diagonal may cut a corner)
             a[0], a[1], a[2] = px, py, pz
             b[0], b[1], b[2] = sx, sy, sz
-            seen = _segment_clear(min_free, max_free, nz, a, b) and not _keepout_hit(
-                tops, block_tops, res, margin, clearance, eps, (px + 0.5) * res,
-                (py + 0.5) * res, (pz + 0.5) * vres, (sx + 0.5) * res, (sy + 0.5) * res,
-                (sz + 0.5) * vres)
+            seen = (_segment_clear(min_free, max_free, nz, block_lo, block_hi, a, b)
+                    and not _keepout_hit(tops, block_tops, res, margin, clearance, eps,
+                                         (px + 0.5) * res, (py + 0.5) * res, (pz + 0.5) * vres,
+                                         (sx + 0.5) * res, (sy + 0.5) * res, (sz + 0.5) * vres))
             if not seen:  # the best expanded lattice neighbour instead (one always is)
                 best, via = np.inf, -1
                 for k in range(moves.shape[0]):

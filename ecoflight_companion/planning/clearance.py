@@ -38,6 +38,7 @@ floats, for other compiled code (`waypoints.simplify`'s line of sight).
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -77,14 +78,59 @@ def _next_crossing(c0, c1, c2, n0, n1, n2):
     return _fold_axis(c2, n2, 4, t_num, t_den, mask)[2]
 
 
+@njit(cache=True, inline="always")
+def _crossed_before(n, nm, k):
+    """(planes of an axis of n crossed before plane k of the major axis of nm is, whether
+    one is crossed at that same time)."""
+    # plane j is crossed first iff (2j + 1) nm < (2k + 1) n, i.e. 2 j nm < x
+    x = (2 * k + 1) * n - nm
+    if x < 0:
+        return 0, False
+    q, r = divmod(x, 2 * nm)
+    return min(n, q + (r > 0)), r == 0 and q < n
+
+
+@njit(cache=True, inline="always")
+def _counts_at(a, s0, s1, s2, n0, n1, n2, major, k):
+    """The walk's state at the crossing of plane k of axis `major` (time (2k + 1) / (2 n)):
+    the planes crossed before it per axis, the voxel there, and the axes crossing then."""
+    nm = n0 if major == 0 else n1
+    c0, t0 = _crossed_before(n0, nm, k)
+    c1, t1 = _crossed_before(n1, nm, k)
+    c2, t2 = _crossed_before(n2, nm, k)
+    mask = (1 if t0 else 0) | (2 if t1 else 0) | (4 if t2 else 0)
+    return c0, c1, c2, a[0] + s0 * c0, a[1] + s1 * c1, a[2] + s2 * c2, mask
+
+
+@njit(cache=True, inline="always")
+def _box_free(block_lo, block_hi, level, x_a, x_b, y_a, y_b, z_a, z_b):
+    """Whether every voxel of the box between voxels (x_a, y_a, z_a) and (x_b, y_b, z_b) is
+    free by the bounds of the blocks of `level` (a sufficient test: False says nothing)."""
+    span = BLOCK << (3 * level)
+    lo_z, hi_z = min(z_a, z_b), max(z_a, z_b)
+    for by in range(min(y_a, y_b) // span, max(y_a, y_b) // span + 1):
+        for bx in range(min(x_a, x_b) // span, max(x_a, x_b) // span + 1):
+            if lo_z < block_lo[level, by, bx] or hi_z > block_hi[level, by, bx]:
+                return False
+    return True
+
+
 @njit(cache=True)
-def _walk(a, b, min_free, max_free, nz, out):
+def _walk(a, b, min_free, max_free, nz, out, block_lo, block_hi):
     """The voxels touched by the segment from voxel centre a to voxel centre b, in order.
 
     Each is written to `out` when it has rows (room for (|d|_1 + 1) * 8), and judged
     by the voxel rule when `min_free` has rows. Returns how many were met, or -1 at
     the first one blocked (or off the grid): no array is made, so a long segment
     is judged in one pass, stopping where it first fails.
+
+    When judging without recording, and `block_lo` has rows (`voxel_blocks`), the part
+    of the segment from where the walk is to the end of its block of 8 * BLOCK, or else
+    of BLOCK, columns along the segment's major horizontal axis is first judged by the
+    blocks' bounds on the box it spans; where that passes, the walk jumps to the crossing
+    that leaves the block (`_counts_at`: the state it would reach, exactly), so a segment
+    high over the roofs costs a few steps per block, not per voxel. The count returned
+    then is not the number of voxels.
     """
     record = out.shape[0] > 0
     judge = min_free.shape[0] > 0
@@ -93,11 +139,36 @@ def _walk(a, b, min_free, max_free, nz, out):
     s0 = 1 if b[0] > a[0] else -1
     s1 = 1 if b[1] > a[1] else -1
     s2 = 1 if b[2] > a[2] else -1
+    major = 0 if n0 >= n1 else 1
+    nm, am, sm = (n0, a[0], s0) if major == 0 else (n1, a[1], s1)
+    skip = (judge and not record and block_lo.shape[0] > 0 and nm >= 2 * BLOCK
+            and 0 <= min(a[0], b[0]) and max(a[0], b[0]) < nx and 0 <= min(a[1], b[1])
+            and max(a[1], b[1]) < ny and 0 <= min(a[2], b[2]) and max(a[2], b[2]) < nz)
+    retry = 0  # planes of the major axis crossed when the blocks are next asked
     v0, v1, v2 = a[0], a[1], a[2]
     c0 = c1 = c2 = 0  # boundary planes crossed so far per axis
     mask = 0  # bit i: axis i is crossed at this crossing time (several: an edge or corner)
     count = 0
     while True:
+        if skip and (c0 if major == 0 else c1) >= retry:
+            vm = v0 if major == 0 else v1
+            for level in (1, 0):
+                # the piece from here to the crossing that leaves this block of the major axis
+                span = BLOCK << (3 * level)
+                last = (vm // span + 1) * span - 1 if sm > 0 else (vm // span) * span
+                k = (last - am) * sm
+                if k >= nm:  # the segment ends in this block
+                    if _box_free(block_lo, block_hi, level, v0, b[0], v1, b[1], v2, b[2]):
+                        return count
+                    if level == 0:
+                        skip = False  # walk the rest
+                    continue
+                e0, e1, e2, w0, w1, w2, emask = _counts_at(a, s0, s1, s2, n0, n1, n2, major, k)
+                if _box_free(block_lo, block_hi, level, v0, w0, v1, w1, v2, w2):
+                    c0, c1, c2, v0, v1, v2, mask = e0, e1, e2, w0, w1, w2, emask
+                    break
+                if level == 0:
+                    retry = k + 1  # walk this block, then ask again
         # At the start v itself (mask 0); after a crossing every voxel sharing the crossed
         # face, edge or corner: v + the steps of a non-empty subset of the crossed axes,
         # subsets in increasing order.
@@ -137,13 +208,16 @@ def _supercover(a, b):
     d = np.abs(b - a)
     out = np.empty(((d[0] + d[1] + d[2] + 1) * 8, 3), dtype=np.int64)
     no_rule = np.empty((0, 0), dtype=np.int32)
-    return out[:_walk(a, b, no_rule, no_rule, 0, out)]
+    no_blocks = np.empty((0, 0, 0), dtype=np.int32)
+    return out[:_walk(a, b, no_rule, no_rule, 0, out, no_blocks, no_blocks)]
 
 
 @njit(cache=True)
-def _segment_clear(min_free, max_free, nz, a, b):
-    """The voxel rule for the segment between voxel centres a and b."""
-    return _walk(a, b, min_free, max_free, nz, np.empty((0, 3), dtype=np.int64)) >= 0
+def _segment_clear(min_free, max_free, nz, block_lo, block_hi, a, b):
+    """The voxel rule for the segment between voxel centres a and b (`block_lo`/`block_hi`:
+    `voxel_blocks`, or empty to judge every voxel)."""
+    return _walk(a, b, min_free, max_free, nz, np.empty((0, 3), dtype=np.int64), block_lo,
+                 block_hi) >= 0
 
 
 @njit(cache=True, nogil=True)
@@ -269,13 +343,13 @@ def _keepout_hit(tops, block_tops, res, margin, clearance, eps, ax, ay, az, bx, 
 
     Walks the columns along the segment's major horizontal axis: for each slab of
     columns, only the rows its part of the segment can come within `margin` of. A
-    segment whose lowest point is at least the clearance above the tallest column of
-    a block of BLOCK x BLOCK columns (`block_tops`) keeps it from every column of
-    the block: the slabs of a block whose rows all lie in such blocks are passed
-    over at once (the columns they hold would each be passed over anyway).
+    part of the segment whose lowest point is at least the clearance above the tallest
+    column of a block (`block_tops`: of 8 * BLOCK, else of BLOCK, columns a side) keeps
+    it from every column of the block: the slabs of a block whose rows all lie in such
+    blocks are passed over at once (the columns they hold would each be passed over
+    anyway).
     """
     ny, nx = tops.shape
-    zmin = min(az, bz)
     reach = margin + 1e-7  # wide enough for every column within margin, despite rounding
     swap = abs(by - ay) > abs(bx - ax)
     if swap:  # walk along y: exchange the roles of x and y
@@ -286,6 +360,7 @@ def _keepout_hit(tops, block_tops, res, margin, clearance, eps, ax, ay, az, bx, 
         n_major, n_minor = nx, ny
     dx = bx - ax
     dy = by - ay
+    dz = bz - az
     lo = min(ax, bx) - reach
     hi = max(ax, bx) + reach
     i0 = max(int(math.floor(lo / res)), 0)
@@ -294,28 +369,32 @@ def _keepout_hit(tops, block_tops, res, margin, clearance, eps, ax, ay, az, bx, 
     while first <= i1:
         # the slabs first..last of one block, and the rows their parts of the segment reach
         # (each slab's part lies within theirs: the same sums, monotone in the bounds)
-        last = min((first // BLOCK + 1) * BLOCK - 1, i1)
-        rows = _reached_rows(ax, ay, dx, dy, first * res - reach, (last + 1) * res + reach,
-                             res, reach, n_minor)
-        clear = True
-        if rows[0] <= rows[1]:
-            for bj in range(rows[0] // BLOCK, rows[1] // BLOCK + 1):
-                top = block_tops[first // BLOCK, bj] if swap else block_tops[bj, first // BLOCK]
-                if not zmin >= (top + clearance) - eps:
+        for level in (1, 0):
+            span = BLOCK << (3 * level)
+            last = min((first // span + 1) * span - 1, i1)
+            j0, j1, z_low = _reached_rows(ax, ay, az, dx, dy, dz, first * res - reach,
+                                          (last + 1) * res + reach, res, reach, n_minor)
+            clear = True
+            for bj in range(j0 // span, j1 // span + 1):  # none when j0 > j1
+                top = (block_tops[level, first // span, bj] if swap
+                       else block_tops[level, bj, first // span])
+                if not z_low >= (top + clearance) - eps:
                     clear = False
                     break
+            if clear:
+                break
         for i in range(first, last + 1):
             if clear:
                 break
-            j0, j1 = _reached_rows(ax, ay, dx, dy, i * res - reach, (i + 1) * res + reach,
-                                   res, reach, n_minor)
+            j0, j1, z_low = _reached_rows(ax, ay, az, dx, dy, dz, i * res - reach,
+                                          (i + 1) * res + reach, res, reach, n_minor)
             for j in range(j0, j1 + 1):
                 if swap:
                     top = tops[i, j]
                 else:
                     top = tops[j, i]
                 floor_z = top + clearance
-                if zmin >= floor_z - eps:
+                if z_low >= floor_z - eps:
                     continue
                 if swap:  # back to (x, y) for the column test
                     if _column_hit(ay, ax, az, by, bx, bz, j * res, (j + 1) * res, i * res,
@@ -329,9 +408,10 @@ def _keepout_hit(tops, block_tops, res, margin, clearance, eps, ax, ay, az, bx, 
 
 
 @njit(cache=True, inline="always")
-def _reached_rows(ax, ay, dx, dy, s0, s1, res, reach, n_minor):
-    """(j0, j1): the rows within `reach` of the part of the segment (a + t d, t in [0, 1])
-    whose major coordinate lies in [s0, s1]; j0 > j1 when there is no such part."""
+def _reached_rows(ax, ay, az, dx, dy, dz, s0, s1, res, reach, n_minor):
+    """(j0, j1, z_low): the rows within `reach` of the part of the segment (a + t d, t in
+    [0, 1]) whose major coordinate lies in [s0, s1], and that part's lowest height;
+    j0 > j1 when there is no such part."""
     if dx == 0.0:
         ta, tb = 0.0, 1.0
     else:
@@ -342,12 +422,12 @@ def _reached_rows(ax, ay, dx, dy, s0, s1, res, reach, n_minor):
         ta = max(ta, 0.0)
         tb = min(tb, 1.0)
         if ta > tb:
-            return 1, 0
+            return 1, 0, az
     ya = ay + ta * dy
     yb = ay + tb * dy
     j0 = max(int(math.floor((min(ya, yb) - reach) / res)), 0)
     j1 = min(int(math.floor((max(ya, yb) + reach) / res)), n_minor - 1)
-    return j0, j1
+    return j0, j1, min(az + ta * dz, az + tb * dz)
 
 
 # --------------------------------------------------------------------------- public rules
@@ -429,9 +509,44 @@ def segment_is_clear(occ, a_cell: Sequence[int], b_cell: Sequence[int]) -> bool:
     (True, False)
     """
     return bool(_segment_clear(
-        occ.min_free_iz, occ.max_free_iz, occ.nz,
+        occ.min_free_iz, occ.max_free_iz, occ.nz, *voxel_blocks(occ),
         np.asarray(a_cell, dtype=np.int64), np.asarray(b_cell, dtype=np.int64),
     ))
+
+
+_VOXEL_BLOCKS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def voxel_blocks(occ) -> tuple[np.ndarray, np.ndarray]:
+    """(block_lo, block_hi), int32 [2, ceil(ny / BLOCK), ceil(nx / BLOCK)]: at level 0 per
+    block of BLOCK x BLOCK columns, at level 1 (the corner [:ceil(ny / 8 BLOCK),
+    :ceil(nx / 8 BLOCK)]) per block of 8 x 8 of those, the highest `min_free_iz` and
+    the lowest `max_free_iz`: a voxel layer between the two is free in every column of
+    the block (`_walk` passes such parts of a segment at once). Made once per occupancy.
+    """
+    known = _VOXEL_BLOCKS.get(occ)
+    if known is None:
+        known = _VOXEL_BLOCKS[occ] = (
+            _block_bounds(occ.min_free_iz, np.iinfo(np.int32).min, np.max),
+            _block_bounds(occ.max_free_iz, np.iinfo(np.int32).max, np.min))
+    return known
+
+
+def _block_bounds(values: np.ndarray, pad: int, reduce) -> np.ndarray:
+    """`reduce` over blocks of BLOCK and of 8 * BLOCK columns, the two levels of
+    `voxel_blocks` (`pad` beyond the grid)."""
+    levels = []
+    for span in (BLOCK, 8 * BLOCK):
+        ny, nx = values.shape
+        padded = np.full((-(-ny // span) * span, -(-nx // span) * span), pad,
+                         dtype=values.dtype)
+        padded[:ny, :nx] = values
+        levels.append(reduce(padded.reshape(padded.shape[0] // span, span, -1, span),
+                             axis=(1, 3)))
+    out = np.full((2,) + levels[0].shape, pad, dtype=values.dtype)
+    out[0] = levels[0]
+    out[1, :levels[1].shape[0], :levels[1].shape[1]] = levels[1]
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -449,8 +564,10 @@ class Keepout:
         Least horizontal distance to a footprint for a point lower than its top + clearance.
     clearance_m : float
         Least height above a top for a point horizontally nearer than the margin.
-    block_tops : float64 [ceil(ny / BLOCK), ceil(nx / BLOCK)]
-        The tallest top of each block of BLOCK x BLOCK columns (made from `tops`).
+    block_tops : float64 [2, ceil(ny / BLOCK), ceil(nx / BLOCK)]
+        The tallest top of each block of BLOCK x BLOCK columns (level 0) and of 8 x 8
+        of those (level 1, the corner [:ceil(ny / 8 BLOCK), :ceil(nx / 8 BLOCK)]), made
+        from `tops` (`_block_bounds`).
     """
 
     tops: np.ndarray
@@ -461,11 +578,7 @@ class Keepout:
 
     def __post_init__(self) -> None:
         tops = np.asarray(self.tops, dtype=np.float64)
-        ny, nx = tops.shape
-        padded = np.full((-(-ny // BLOCK) * BLOCK, -(-nx // BLOCK) * BLOCK), -np.inf)
-        padded[:ny, :nx] = tops
-        blocks = padded.reshape(padded.shape[0] // BLOCK, BLOCK, -1, BLOCK).max(axis=(1, 3))
-        object.__setattr__(self, "block_tops", np.ascontiguousarray(blocks))
+        object.__setattr__(self, "block_tops", _block_bounds(tops, -np.inf, np.max))
 
     def segment_is_clear(self, a_m: Sequence[float], b_m: Sequence[float]) -> bool:
         """Whether every point of the segment a_m -> b_m (ENU metres) keeps the clearance.

@@ -23,6 +23,7 @@ from ecoflight_companion.planning.clearance import (
     Keepout,
     _keepout_hit,
     _segment_clear,
+    voxel_blocks,
 )
 from ecoflight_companion.planning.corners import (
     ACCEPTANCE_RADIUS_M,
@@ -33,8 +34,8 @@ from ecoflight_companion.planning.refine import ENERGY_RTOL, Waypoints, refine_w
 
 
 @njit(cache=True)
-def _farthest_visible(min_free, max_free, nz, cells, points, i, tops, block_tops, res, margin,
-                      clearance, eps, distance):
+def _farthest_visible(min_free, max_free, nz, block_lo, block_hi, cells, points, i, tops,
+                      block_tops, res, margin, clearance, eps, distance):
     """Largest j > i such that all of cells[i+1..j] are in sight of cells[i] (both rules
     when `distance`, else the voxel rule only).
 
@@ -57,23 +58,23 @@ def _farthest_visible(min_free, max_free, nz, cells, points, i, tops, block_tops
                    and cells[j + 1, 2] - cells[j, 2] == first[2])
             if run:
                 a = j  # the run's next move; its first too when j == i + 1
-                if j == i + 1 and not _in_sight(min_free, max_free, nz, cells, points, i, i + 1,
-                                                tops, block_tops, res, margin, clearance, eps,
-                                                distance):
+                if j == i + 1 and not _in_sight(min_free, max_free, nz, block_lo, block_hi,
+                                                cells, points, i, i + 1, tops, block_tops, res,
+                                                margin, clearance, eps, distance):
                     break
-        if not _in_sight(min_free, max_free, nz, cells, points, a, b, tops, block_tops, res,
-                         margin, clearance, eps, distance):
+        if not _in_sight(min_free, max_free, nz, block_lo, block_hi, cells, points, a, b, tops,
+                         block_tops, res, margin, clearance, eps, distance):
             break
         j += 1
     return j
 
 
 @njit(cache=True)
-def _in_sight(min_free, max_free, nz, cells, points, a, b, tops, block_tops, res, margin,
-              clearance, eps, distance):
+def _in_sight(min_free, max_free, nz, block_lo, block_hi, cells, points, a, b, tops, block_tops,
+              res, margin, clearance, eps, distance):
     """Whether the segment cells[a] -> cells[b] passes the voxel rule (and the distance
     rule when `distance`)."""
-    if not _segment_clear(min_free, max_free, nz, cells[a], cells[b]):
+    if not _segment_clear(min_free, max_free, nz, block_lo, block_hi, cells[a], cells[b]):
         return False
     return not (distance and _keepout_hit(tops, block_tops, res, margin, clearance, eps,
                                           points[a, 0], points[a, 1], points[a, 2],
@@ -137,7 +138,7 @@ def simplify(
     points = np.ascontiguousarray(to_metres(cells64), dtype=np.float64)
     stops = sorted({int(p) for p in pinned if 0 < p < n - 1})
     if keepout is None:
-        rule = (np.zeros((1, 1)), np.zeros((1, 1)), 1.0, 0.0, 0.0, False)
+        rule = (np.zeros((1, 1)), np.zeros((2, 1, 1)), 1.0, 0.0, 0.0, False)
     else:
         rule = (keepout.tops, keepout.block_tops, keepout.resolution, keepout.margin_m,
                 keepout.clearance_m, True)
@@ -149,9 +150,9 @@ def simplify(
         limit = next((p for p in stops if p > i), n - 1)
         far = None if sight is None else sight.get(i)
         if far is None:
-            far = _farthest_visible(occ.min_free_iz, occ.max_free_iz, occ.nz, cells64, points, i,
-                                    tops, block_tops, res, margin, clearance, GEOMETRY_EPS_M,
-                                    distance)
+            far = _farthest_visible(occ.min_free_iz, occ.max_free_iz, occ.nz, *voxel_blocks(occ),
+                                    cells64, points, i, tops, block_tops, res, margin,
+                                    clearance, GEOMETRY_EPS_M, distance)
             if sight is not None:
                 sight[i] = far
         far = min(far, limit)
