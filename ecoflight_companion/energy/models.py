@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from typing import Literal
 
 import numpy as np
+from numba import njit
 
 from ecoflight_companion.energy.profile import DroneProfile, default_profile
 from ecoflight_companion.energy.wind import Wind, as_wind
@@ -321,6 +322,97 @@ _INFLOW_ITERATIONS = 12
 _INFLOW_TOLERANCE = 1e-9
 
 
+# The rotorcraft's power curve, compiled, element by element (a few hundred small numpy
+# operations cost 0.1 ms a call, 15 % of a plan), the constants from `RotorcraftModel`
+# (`_constants`). The operations are those of the formulas in numpy, in the same order.
+_BLADE, _TIP2, _INDUCED, _V0, _V0_2, _V0_4, _PARASITE, _WEIGHT, _GAIN, _CLIMB = range(10)
+
+
+def _flat_speeds(airspeed_mps, climb_mps) -> tuple[np.ndarray, np.ndarray, tuple]:
+    """The air and climb speeds broadcast, as flat float64 arrays, and their shape."""
+    v, vz = np.broadcast_arrays(np.asarray(airspeed_mps, dtype=np.float64),
+                                np.asarray(climb_mps, dtype=np.float64))
+    return np.ascontiguousarray(v).reshape(-1), np.ascontiguousarray(vz).reshape(-1), v.shape
+
+
+@njit(cache=True)
+def _level_inflow_mps(v, c):
+    """Glauert's inflow at v_z = 0: v0 sqrt(sqrt(1 + r^2) - r), r = V^2 / (2 v0^2)."""
+    ratio = v * v / (2 * c[_V0_2])
+    return c[_V0] / math.sqrt(math.sqrt(1 + ratio * ratio) + ratio)  # without cancellation
+
+
+@njit(cache=True)
+def _inflow_mps(v, vz, c):
+    """`RotorcraftModel.induced_velocity_mps` of each (v, vz); Newton's steps are taken for
+    all at once until every one's is below the tolerance."""
+    v0 = c[_V0]
+    lam = np.empty(v.shape[0])
+    for i in range(v.shape[0]):
+        level = _level_inflow_mps(v[i], c)
+        if abs(vz[i]) <= v0:
+            lam[i] = level - vz[i] * (level * level) / (v[i] * v[i] + 2 * (level * level))
+        elif vz[i] > 0:
+            lam[i] = min(math.sqrt(0.25 * (vz[i] * vz[i]) + c[_V0_2]) - 0.5 * vz[i], level)
+        else:
+            lam[i] = v0 - vz[i]
+    for _ in range(_INFLOW_ITERATIONS):
+        converged = True
+        for i in range(v.shape[0]):
+            through = vz[i] + lam[i]
+            speed2 = v[i] * v[i] + through * through
+            step = (lam[i] * lam[i] * speed2 - c[_V0_4]) / max(
+                2 * lam[i] * (speed2 + lam[i] * through), 1e-12)
+            lam[i] = lam[i] - step
+            # Quadratic convergence: after a step of 1e-9 the error is ~1e-18 of v_i.
+            converged = converged and abs(step) <= _INFLOW_TOLERANCE * lam[i]
+        if converged:
+            break
+    return lam
+
+
+@njit(cache=True)
+def _vertical_power_w(v, vz, c):
+    """`RotorcraftModel.vertical_power_w` of each (v, vz)."""
+    power = np.zeros(v.shape[0])
+    moving = np.flatnonzero(vz != 0.0)  # level flight, most of a path: nothing to solve
+    if moving.shape[0] == 0:
+        return power
+    v, vz = v[moving], vz[moving]
+    inflow = _inflow_mps(v, vz, c)
+    weight, v0 = c[_WEIGHT], c[_V0]
+    for i in range(v.shape[0]):
+        extra = weight * vz[i] + c[_GAIN] * weight * (inflow[i] - _level_inflow_mps(v[i], c))
+        if vz[i] < 0:  # blend in the vortex-ring fit, fading with forward speed
+            x = vz[i] / v0
+            ring = 0.0
+            for coefficient in _VORTEX_RING_FIT[::-1]:  # Horner, highest power first
+                ring = ring * x + coefficient
+            windmill = -0.5 * x - math.sqrt(max(0.25 * (x * x) - 1.0, 0.0))
+            axial_inflow = v0 * (ring / _VORTEX_RING_FIT[0] if x >= -2.0 else windmill)
+            # the measured curve is a real rotor's already: no (1 + k) on it
+            empirical = weight * (vz[i] + axial_inflow - v0)
+            blend = min(max(1.0 - v[i] / v0, 0.0), 1.0)
+            extra = blend * empirical + (1 - blend) * extra
+        power[moving[i]] = c[_CLIMB] * extra
+    return power
+
+
+@njit(cache=True)
+def _shaft_power_w(v, vz, cubes, c):
+    """`RotorcraftModel.mechanical_power_w` of each (v, vz): level flight (blade profile,
+    induced, parasite, with `cubes` = v**3) plus the vertical speed's, never below the blade
+    profile's."""
+    vertical = _vertical_power_w(v, vz, c)
+    power = np.empty(v.shape[0])
+    for i in range(v.shape[0]):
+        blade = c[_BLADE] * (1 + 3 * (v[i] * v[i]) / c[_TIP2])
+        induced = c[_INDUCED] * _level_inflow_mps(v[i], c) / c[_V0]
+        level = blade + induced + c[_PARASITE] * cubes[i]
+        power[i] = max(level + vertical[i], blade)
+    return power
+
+
 class RotorcraftModel(EnergyModel):
     """Multirotor power model in watts; energy = electrical power x time.
 
@@ -398,23 +490,19 @@ class RotorcraftModel(EnergyModel):
             self.hover_induced_velocity_mps
         )
         self._parasite = 0.5 * p.drag_coefficient * p.frontal_area_m2 * rho
+        v0 = self.hover_induced_velocity_mps
+        self._constants = np.array([
+            self.blade_power_w, self.tip_speed_mps**2, self.induced_power_w, v0, v0**2, v0**4,
+            self._parasite, p.weight_n, 1 + p.induced_power_factor, p.climb_power_factor])
 
     def mechanical_power_w(
         self, airspeed_mps: float | np.ndarray, climb_mps: float | np.ndarray = 0.0
     ) -> np.ndarray:
         """Shaft power (W) at horizontal air speed and vertical speed (up > 0)."""
-        v = np.asarray(airspeed_mps, dtype=np.float64)
-        vz = np.asarray(climb_mps, dtype=np.float64)
-        blade = self.blade_power_w * (1 + 3 * v**2 / self.tip_speed_mps**2)
-        induced = self.induced_power_w * self._level_inflow_mps(v) / self.hover_induced_velocity_mps
-        level = blade + induced + self._parasite * v**3
-        return np.maximum(level + self.vertical_power_w(v, vz), blade)
-
-    def _level_inflow_mps(self, airspeed_mps: np.ndarray) -> np.ndarray:
-        """Glauert's inflow at v_z = 0: v0 sqrt(sqrt(1 + r^2) - r), r = V^2 / (2 v0^2)."""
-        v0 = self.hover_induced_velocity_mps
-        ratio = airspeed_mps**2 / (2 * v0**2)
-        return v0 / np.sqrt(np.sqrt(1 + ratio**2) + ratio)  # the same, without cancellation
+        v, vz, shape = _flat_speeds(airspeed_mps, climb_mps)
+        # V^3 by numpy's power (its SIMD one differs from libm's in the last bit now and
+        # then), so that a machine's flights are those of the all-numpy model before it
+        return _shaft_power_w(v, vz, v**3, self._constants).reshape(shape)
 
     def induced_velocity_mps(self, airspeed_mps: np.ndarray, climb_mps: np.ndarray) -> np.ndarray:
         """The momentum-theory inflow v_i (m/s): the root of Glauert's relation (class doc).
@@ -428,24 +516,8 @@ class RotorcraftModel(EnergyModel):
         v_L and the axial inflow -v_z / 2 + sqrt(v_z^2 / 4 + v0^2) (the root at
         V = 0); descending, at v0 - v_z.
         """
-        v0 = self.hover_induced_velocity_mps
-        v, vz = np.broadcast_arrays(np.asarray(airspeed_mps, float), np.asarray(climb_mps, float))
-        level = self._level_inflow_mps(v)
-        v_squared, v0_fourth = v * v, v0**4
-        tangent = level - vz * level**2 / (v_squared + 2 * level**2)
-        axial = np.sqrt(0.25 * vz**2 + v0**2) - 0.5 * vz
-        lam = np.where(abs(vz) <= v0, tangent,
-                       np.where(vz > 0, np.minimum(axial, level), v0 - vz))
-        for _ in range(_INFLOW_ITERATIONS):
-            through = vz + lam
-            speed2 = v_squared + through * through
-            step = (lam * lam * speed2 - v0_fourth) / np.maximum(
-                2 * lam * (speed2 + lam * through), 1e-12)
-            lam = lam - step
-            # Quadratic convergence: after a step of 1e-9 the error is ~1e-18 of v_i.
-            if (abs(step) <= _INFLOW_TOLERANCE * lam).all():
-                break
-        return lam
+        v, vz, shape = _flat_speeds(airspeed_mps, climb_mps)
+        return _inflow_mps(v, vz, self._constants).reshape(shape)
 
     def vertical_power_w(self, airspeed_mps: np.ndarray, climb_mps: np.ndarray) -> np.ndarray:
         """Shaft power (W) that a vertical speed adds to level flight at the same air speed.
@@ -453,29 +525,8 @@ class RotorcraftModel(EnergyModel):
         Zero at v_z = 0; momentum theory in climb, the empirical vortex-ring
         fit in slow descent (class docstring), scaled by climb_power_factor.
         """
-        v, vz = np.broadcast_arrays(np.asarray(airspeed_mps, float), np.asarray(climb_mps, float))
-        power = np.zeros(v.shape)
-        moving = vz != 0.0
-        if not moving.any():  # level flight, most of a planned path: nothing to solve
-            return power
-        v, vz = v[moving], vz[moving]
-        weight, v0 = self.profile.weight_n, self.hover_induced_velocity_mps
-        induced_gain = 1 + self.profile.induced_power_factor
-        extra = weight * vz + induced_gain * weight * (self.induced_velocity_mps(v, vz)
-                                                        - self._level_inflow_mps(v))
-        if (vz < 0).any():  # blend in the vortex-ring fit, fading with forward speed
-            x = np.minimum(vz, 0.0) / v0
-            ring = 0.0
-            for coefficient in _VORTEX_RING_FIT[::-1]:  # Horner, highest power first
-                ring = ring * x + coefficient
-            windmill = -0.5 * x - np.sqrt(np.maximum(0.25 * x**2 - 1.0, 0.0))
-            axial_inflow = v0 * np.where(x >= -2.0, ring / _VORTEX_RING_FIT[0], windmill)
-            # the measured curve is a real rotor's already: no (1 + k) on it
-            empirical = weight * (vz + axial_inflow - v0)
-            blend = np.where(vz < 0, np.minimum(np.maximum(1.0 - v / v0, 0.0), 1.0), 0.0)
-            extra = blend * empirical + (1 - blend) * extra
-        power[moving] = self.profile.climb_power_factor * extra
-        return power
+        v, vz, shape = _flat_speeds(airspeed_mps, climb_mps)
+        return _vertical_power_w(v, vz, self._constants).reshape(shape)
 
     def power_w(
         self, airspeed_mps: float | np.ndarray, climb_mps: float | np.ndarray = 0.0
