@@ -91,10 +91,10 @@ def _crossed_before(n, nm, k):
 
 
 @njit(cache=True, inline="always")
-def _counts_at(a, s0, s1, s2, n0, n1, n2, major, k):
-    """The walk's state at the crossing of plane k of axis `major` (time (2k + 1) / (2 n)):
-    the planes crossed before it per axis, the voxel there, and the axes crossing then."""
-    nm = n0 if major == 0 else n1
+def _counts_at(a, s0, s1, s2, n0, n1, n2, nm, k):
+    """The walk's state at the crossing of plane k of the major axis, of nm planes (time
+    (2k + 1) / (2 nm)): the planes crossed before it per axis, the voxel there, and the axes
+    crossing then."""
     c0, t0 = _crossed_before(n0, nm, k)
     c1, t1 = _crossed_before(n1, nm, k)
     c2, t2 = _crossed_before(n2, nm, k)
@@ -163,7 +163,7 @@ def _walk(a, b, min_free, max_free, nz, out, block_lo, block_hi):
                     if level == 0:
                         skip = False  # walk the rest
                     continue
-                e0, e1, e2, w0, w1, w2, emask = _counts_at(a, s0, s1, s2, n0, n1, n2, major, k)
+                e0, e1, e2, w0, w1, w2, emask = _counts_at(a, s0, s1, s2, n0, n1, n2, nm, k)
                 if _box_free(block_lo, block_hi, level, v0, w0, v1, w1, v2, w2):
                     c0, c1, c2, v0, v1, v2, mask = e0, e1, e2, w0, w1, w2, emask
                     break

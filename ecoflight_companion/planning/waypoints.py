@@ -143,6 +143,7 @@ def simplify(
         rule = (keepout.tops, keepout.block_tops, keepout.resolution, keepout.margin_m,
                 keepout.clearance_m, True)
     tops, block_tops, res, margin, clearance, distance = rule
+    block_lo, block_hi = voxel_blocks(occ)
     keep = [0]
     best = energy_j(points)
     i = 0
@@ -150,9 +151,9 @@ def simplify(
         limit = next((p for p in stops if p > i), n - 1)
         far = None if sight is None else sight.get(i)
         if far is None:
-            far = _farthest_visible(occ.min_free_iz, occ.max_free_iz, occ.nz, *voxel_blocks(occ),
-                                    cells64, points, i, tops, block_tops, res, margin,
-                                    clearance, GEOMETRY_EPS_M, distance)
+            far = _farthest_visible(occ.min_free_iz, occ.max_free_iz, occ.nz, block_lo,
+                                    block_hi, cells64, points, i, tops, block_tops, res,
+                                    margin, clearance, GEOMETRY_EPS_M, distance)
             if sight is not None:
                 sight[i] = far
         far = min(far, limit)
