@@ -70,10 +70,11 @@ Example
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from ecoflight_companion.energy import RotorcraftModel, Wind, as_wind
 from ecoflight_companion.energy.vehicle_limits import VehicleLimits
@@ -105,13 +106,22 @@ class Phase:
 
 @dataclass(frozen=True)
 class FlightEstimate:
-    """The flight as the autopilot will fly it: total duration and energy, and the phases."""
+    """The flight as the autopilot will fly it: total duration and energy, and the phases
+    (their names, durations and energies, first to last)."""
 
     duration_s: float
     energy_j: float
-    phases: tuple[Phase, ...]
+    phase_names: tuple[str, ...]
+    phase_durations_s: tuple[float, ...]
+    phase_energies_j: tuple[float, ...]
+
+    @property
+    def phases(self) -> tuple[Phase, ...]:
+        """The phases as `Phase` records."""
+        return tuple(map(Phase, self.phase_names, self.phase_durations_s, self.phase_energies_j))
 
 
+@njit(cache=True)
 def corner_speed_mps(turn_rad: float, accel_mps2: float, acceptance_m: float) -> float:
     """The speed through a corner of `turn_rad` (0 = straight on, pi = reversal), m/s.
 
@@ -129,6 +139,7 @@ def corner_speed_mps(turn_rad: float, accel_mps2: float, acceptance_m: float) ->
     return math.sqrt(accel_mps2 * radius_m)
 
 
+@njit(cache=True)
 def _speed_change(v0: float, v1: float, accel: float, jerk: float) -> tuple[float, float]:
     """(time s, distance m) to change speed from v0 to v1, jerk-limited trapezoid."""
     dv = abs(v1 - v0)
@@ -139,6 +150,7 @@ def _speed_change(v0: float, v1: float, accel: float, jerk: float) -> tuple[floa
     return t, 0.5 * (v0 + v1) * t
 
 
+@njit(cache=True)
 def px4_braking_speed_mps(distance_m: float, final_mps: float, accel: float,
                           jerk: float) -> float:
     """PX4's fastest speed `distance_m` before a point to be passed at `final_mps`, m/s.
@@ -151,6 +163,7 @@ def px4_braking_speed_mps(distance_m: float, final_mps: float, accel: float,
                                                            + final_mps * final_mps)))
 
 
+@njit(cache=True)
 def _px4_slow_down(v0: float, v1: float, accel: float, jerk: float) -> tuple[float, float]:
     """(time s, distance m) to slow from v0 to v1 > 0 on PX4's braking curve.
 
@@ -166,34 +179,106 @@ def _px4_slow_down(v0: float, v1: float, accel: float, jerk: float) -> tuple[flo
     return (2.0 * (v0 - v1) + lead * math.log(v0 / v1)) / (2.0 * accel), distance
 
 
-Change = Callable[[float, float, float, float], tuple[float, float]]
+@njit(cache=True)
+def _slow_down(v0: float, v1: float, accel: float, jerk: float,
+               px4_radius_m: float) -> tuple[float, float]:
+    """(time s, distance m) to slow from v0 to v1: ArduPilot's trapezoid (`px4_radius_m`
+    0), or PX4's braking curve, to a stop: the curve to the acceptance radius
+    `px4_radius_m`, the rest at half the speed it reaches the radius at."""
+    if px4_radius_m <= 0.0:
+        return _speed_change(v0, v1, accel, jerk)
+    if v1 > 0.0:
+        return _px4_slow_down(v0, v1, accel, jerk)
+    at_radius = px4_braking_speed_mps(px4_radius_m, 0.0, accel, jerk)
+    if v0 <= at_radius:
+        if v0 > 0:
+            return 2.0 * px4_radius_m / max(v0, 1e-9), px4_radius_m
+        return 0.0, 0.0
+    t, d = _px4_slow_down(v0, at_radius, accel, jerk)
+    return t + 2.0 * px4_radius_m / at_radius, d + px4_radius_m
 
 
-def _leg(length_m: float, v_in: float, v_max: float, v_out: float, accel: float,
-         jerk: float, slow_down: Change = _speed_change) -> list[tuple[float, float]]:
-    """(duration s, mean speed m/s) of the leg's parts: speed up, cruise, slow down.
+@njit(cache=True)
+def _leg_ends(v_in: float, peak: float, v_out: float, accel: float, jerk: float,
+              px4_radius_m: float) -> tuple[float, float, float, float]:
+    """(time s, distance m) of speeding up from v_in to `peak`, then of slowing to v_out."""
+    t_up, d_up = _speed_change(v_in, peak, accel, jerk)
+    t_down, d_down = _slow_down(peak, v_out, accel, jerk, px4_radius_m)
+    return t_up, d_up, t_down, d_down
 
-    `slow_down(v0, v1, accel, jerk)` gives the braking's (time, distance);
-    each part's mean speed is its distance over its time.
+
+@njit(cache=True)
+def _leg(length_m: float, v_in: float, v_max: float, v_out: float, accel: float, jerk: float,
+         px4_radius_m: float) -> tuple[float, float, float, float, float, float]:
+    """(duration s, mean speed m/s) of the leg's parts, flat: speed up, cruise, slow down.
+
+    The slowing is `_slow_down`'s (`px4_radius_m` 0: ArduPilot's); each part's mean
+    speed is its distance over its time.
     """
-    def parts(peak: float) -> tuple[list[tuple[float, float]], float]:
-        t_up, d_up = _speed_change(v_in, peak, accel, jerk)
-        t_down, d_down = slow_down(peak, v_out, accel, jerk)
-        return [(t_up, d_up), (t_down, d_down)], d_up + d_down
-
-    (up, down), total = parts(v_max)
+    t_up, d_up, t_down, d_down = _leg_ends(v_in, v_max, v_out, accel, jerk, px4_radius_m)
     peak = v_max
-    if total > length_m:
+    if d_up + d_down > length_m:
         # Too short to reach v_max: find the peak speed by bisection (distance grows with it).
         low, high = max(v_in, v_out), v_max
         for _ in range(40):
             peak = 0.5 * (low + high)
-            low, high = (peak, high) if parts(peak)[1] < length_m else (low, peak)
+            t_up, d_up, t_down, d_down = _leg_ends(v_in, peak, v_out, accel, jerk, px4_radius_m)
+            if d_up + d_down < length_m:
+                low = peak
+            else:
+                high = peak
         peak = low
-        (up, down), total = parts(peak)
-    rest = max(length_m - total, 0.0)
-    return [(t, d / t if t > 0 else 0.0) for t, d in (up, (rest / peak if peak > 0 else 0.0,
-                                                         rest), down)]
+        t_up, d_up, t_down, d_down = _leg_ends(v_in, peak, v_out, accel, jerk, px4_radius_m)
+    rest = max(length_m - (d_up + d_down), 0.0)
+    t_rest = rest / peak if peak > 0 else 0.0
+    return (t_up, d_up / t_up if t_up > 0 else 0.0, t_rest, rest / t_rest if t_rest > 0 else 0.0,
+            t_down, d_down / t_down if t_down > 0 else 0.0)
+
+
+@njit(cache=True)
+def _legs(lengths_m: np.ndarray, horizontals_m: np.ndarray, rises_m: np.ndarray,
+          turn_norms: np.ndarray, turn_dots: np.ndarray, cruise_mps: float, climb_mps: float,
+          descent_mps: float, accel: float, jerk: float, corner_accel: float, radius_m: float,
+          px4: bool) -> np.ndarray:
+    """`_leg` of every leg (float64 [L, 6]): its top speed within the horizontal and
+    vertical limits, the corner speeds at its ends (at rest before the first leg and after
+    the last), PX4's corners and braking when `px4`.
+
+    Leg k runs `lengths_m[k]`, `horizontals_m[k]` of it level, rising `rises_m[k]`; the
+    corner between legs k and k + 1 turns by acos(turn_dots[k] / turn_norms[k]) (the
+    legs' dot product and the product of their lengths; PX4: of their horizontal parts).
+    """
+    legs = len(lengths_m)
+    v_max = np.empty(legs)
+    for k in range(legs):
+        length, horizontal, rise = lengths_m[k], horizontals_m[k], rises_m[k]
+        cap = cruise_mps * length / horizontal if horizontal > 1e-9 else math.inf
+        if rise > 0:
+            cap = min(cap, climb_mps * length / rise)
+        elif rise < 0:
+            cap = min(cap, descent_mps * length / -rise)
+        v_max[k] = cap
+    corners = np.zeros(legs + 1)
+    for k in range(legs - 1):
+        norm = turn_norms[k]
+        if norm < 1e-12:  # a vertical leg (PX4: or overlapping points): it stops there,
+            continue  # ArduPilot nearly so
+        turn = math.acos(min(max(turn_dots[k] / norm, -1.0), 1.0))
+        va, vb = v_max[k], v_max[k + 1]
+        speed = min(va, vb, corner_speed_mps(turn, corner_accel, radius_m))
+        if px4:
+            # PX4 passes the corner no faster than it could stop at the next point, and
+            # switches legs on entering the acceptance radius, still on its braking curve.
+            if horizontals_m[k + 1] < radius_m:
+                speed = 0.0
+            speed = min(speed, px4_braking_speed_mps(lengths_m[k + 1], 0.0, accel, jerk))
+            speed = min(va, vb, px4_braking_speed_mps(radius_m, speed, accel, jerk))
+        corners[k + 1] = speed
+    parts = np.empty((legs, 6))
+    for k in range(legs):
+        parts[k] = _leg(lengths_m[k], corners[k], v_max[k], corners[k + 1], accel, jerk,
+                        radius_m if px4 else 0.0)
+    return parts
 
 
 def mission_flight(
@@ -244,11 +329,13 @@ def mission_flight(
     radius = limits.acceptance_radius_m or DEFAULT_ACCEPTANCE_M
     cruise = min(cruise_speed_mps, limits.max_speed_mps)
     points = np.asarray(waypoints_m, dtype=np.float64).reshape(-1, 3)
-    # (name, duration s, ground velocity or None on the ground, z m) of each phase; their
-    # powers are found together at the end, in one vectorised call of the model.
-    timeline: list[tuple[str, float, np.ndarray | None, float]] = []
+    # (name, duration s, ground velocity or None on the ground, z m) of each phase before the
+    # legs (take-off), then after them (landing); their powers are found together with the
+    # legs' at the end, in one vectorised call of the model.
+    timeline: list[tuple[str, float, Sequence[float] | None, float]] = []
 
-    def add(name: str, duration_s: float, ground_velocity: np.ndarray | None, z_m: float) -> None:
+    def add(name: str, duration_s: float, ground_velocity: Sequence[float] | None,
+            z_m: float) -> None:
         """A phase in the air at `ground_velocity`, or (None) on the ground, rotors idle."""
         if duration_s > 0.0:
             timeline.append((name, float(duration_s), ground_velocity, z_m))
@@ -256,8 +343,9 @@ def mission_flight(
     def vertical(name: str, height_m: float, speed: float, z_mid: float,
                  speed_up_mps2: float = accel) -> None:
         up = 1.0 if height_m > 0 else -1.0
-        for duration, mean in _leg(abs(height_m), 0.0, speed, 0.0, speed_up_mps2, jerk):
-            add(name, duration, np.array([0.0, 0.0, up * mean]), z_mid)
+        parts = _leg(abs(height_m), 0.0, speed, 0.0, speed_up_mps2, jerk, 0.0)
+        for duration, mean in zip(parts[::2], parts[1::2], strict=True):
+            add(name, duration, [0.0, 0.0, up * mean], z_mid)
 
     px4 = limits.autopilot == "px4"
     if takeoff_from_z_m is not None and points[0, 2] > takeoff_from_z_m:
@@ -278,62 +366,21 @@ def mission_flight(
     starts = points[:-1][keep]
     norm_m = np.linalg.norm(deltas, axis=1)
     directions = deltas / norm_m[:, None]
-    mid_z = (starts[:, 2] + 0.5 * deltas[:, 2]).tolist()
-    # Python floats from here on: the loops below do scalar arithmetic, much of it in _leg.
-    lengths = norm_m.tolist()
-    horizontals = np.hypot(deltas[:, 0], deltas[:, 1]).tolist()
-    # The fastest speed along each leg that keeps the horizontal and vertical limits.
-    v_max = []
-    for (_, _, rise), length, horizontal in zip(deltas.tolist(), lengths, horizontals,
-                                                strict=True):
-        caps = [cruise * length / horizontal if horizontal > 1e-9 else math.inf]
-        if rise > 0:
-            caps.append(limits.max_climb_mps * length / rise)
-        elif rise < 0:
-            caps.append(limits.max_descent_mps * length / -rise)
-        v_max.append(min(caps))
-    corner_accel = accel * (limits.corner_accel_scale or 1.0)
     # The angle between each two legs (PX4: between their horizontal parts), from the
-    # product of their lengths and their dot product; all corners at once.
-    legs = deltas * (1.0, 1.0, 0.0) if px4 else deltas
-    leg_norms = np.linalg.norm(legs, axis=1)
-    norms = (leg_norms[:-1] * leg_norms[1:]).tolist()
-    dots = np.sum(legs[:-1] * legs[1:], axis=1).tolist()
-    # Corner speeds between legs; at rest before the first and after the last.
-    corners = [0.0]
-    for k, (norm, dot) in enumerate(zip(norms, dots, strict=True)):
-        va, vb = v_max[k], v_max[k + 1]
-        if norm < 1e-12:  # a vertical leg (PX4: or overlapping points): it stops there,
-            corners.append(0.0)  # ArduPilot nearly so
-            continue
-        turn = math.acos(min(max(dot / norm, -1.0), 1.0))
-        speed = min(va, vb, corner_speed_mps(turn, corner_accel, radius))
-        if px4:
-            # PX4 passes the corner no faster than it could stop at the next point, and
-            # switches legs on entering the acceptance radius, still on its braking curve.
-            if horizontals[k + 1] < radius:
-                speed = 0.0
-            speed = min(speed, px4_braking_speed_mps(lengths[k + 1], 0.0, accel, jerk))
-            speed = min(va, vb, px4_braking_speed_mps(radius, speed, accel, jerk))
-        corners.append(speed)
-    corners.append(0.0)
-    slow_down: Change = _speed_change
-    if px4:
-        # To a stop: the braking curve to the acceptance radius, the rest at half that speed.
-        at_radius = px4_braking_speed_mps(radius, 0.0, accel, jerk)
-
-        def slow_down(v0: float, v1: float, a: float, j: float) -> tuple[float, float]:
-            if v1 > 0.0:
-                return _px4_slow_down(v0, v1, a, j)
-            if v0 <= at_radius:
-                return 2.0 * radius / max(v0, 1e-9) if v0 > 0 else 0.0, radius if v0 > 0 else 0.0
-            t, d = _px4_slow_down(v0, at_radius, a, j)
-            return t + 2.0 * radius / at_radius, d + radius
-
-    for i, (direction, length) in enumerate(zip(directions, lengths, strict=True)):
-        for duration, mean in _leg(length, corners[i], v_max[i], corners[i + 1], accel, jerk,
-                                   slow_down):
-            add("leg", duration, direction * mean, mid_z[i])
+    # product of their lengths and their dot product.
+    turning = deltas * (1.0, 1.0, 0.0) if px4 else deltas
+    turn_norms = np.linalg.norm(turning, axis=1)
+    parts = _legs(norm_m, np.hypot(deltas[:, 0], deltas[:, 1]), deltas[:, 2],
+                  turn_norms[:-1] * turn_norms[1:], np.sum(turning[:-1] * turning[1:], axis=1),
+                  cruise, limits.max_climb_mps, limits.max_descent_mps, accel, jerk,
+                  accel * (limits.corner_accel_scale or 1.0), radius, px4)
+    # each leg's speeding up, cruise and slowing down, at their mean speeds
+    legs_s = parts[:, ::2].ravel()
+    flying = legs_s > 0.0
+    legs_velocity = (directions[:, None, :] * parts[:, 1::2, None]).reshape(-1, 3)[flying]
+    legs_z = np.repeat(starts[:, 2] + 0.5 * deltas[:, 2], 3)[flying]
+    legs_s = legs_s[flying]
+    head, timeline = timeline, []
 
     if land_to_z_m is not None and points[-1, 2] > land_to_z_m:
         height = points[-1, 2] - land_to_z_m
@@ -347,27 +394,40 @@ def mission_flight(
         if blend > 0.0:  # speed falling linearly with height: the time is a logarithm
             rate = (high_speed - slow) / blend
             add("landing", math.log(high_speed / slow) / rate if rate > 0 else blend / slow,
-                np.array([0.0, 0.0, -0.5 * (high_speed + slow)]), land_to_z_m + low + 0.5 * blend)
-        add("landing", low / slow, np.array([0.0, 0.0, -slow]), land_to_z_m + 0.5 * low)
+                [0.0, 0.0, -0.5 * (high_speed + slow)], land_to_z_m + low + 0.5 * blend)
+        add("landing", low / slow, [0.0, 0.0, -slow], land_to_z_m + 0.5 * low)
         add("touchdown", limits.touchdown_s or TOUCHDOWN_S, None, land_to_z_m)
 
-    phases = _priced(timeline, model, wind)
-    return FlightEstimate(duration_s=float(sum(p.duration_s for p in phases)),
-                          energy_j=float(sum(p.energy_j for p in phases)), phases=phases)
+    names = [name for name, *_ in head] + ["leg"] * len(legs_s) + [name for name, *_ in timeline]
+    durations_s = np.concatenate([[d for _, d, *_ in head], legs_s, [d for _, d, *_ in timeline]])
+    velocity = np.vstack([_velocities(head), legs_velocity, _velocities(timeline)])
+    z_m = np.concatenate([[z for *_, z in head], legs_z, [z for *_, z in timeline]])
+    energies_j = durations_s * _power_w(velocity, z_m, model, wind)
+    # summed in flight order, one by one
+    durations, energies = durations_s.tolist(), energies_j.tolist()
+    return FlightEstimate(duration_s=sum(durations), energy_j=sum(energies),
+                          phase_names=tuple(names), phase_durations_s=tuple(durations),
+                          phase_energies_j=tuple(energies))
 
 
-def _priced(timeline: list[tuple[str, float, np.ndarray | None, float]],
-            model: RotorcraftModel, wind: Wind) -> tuple[Phase, ...]:
-    """The phases of `mission_flight`'s timeline with their energies: the model's power
-    at each airborne phase's air speed and climb rate, times its duration."""
-    airborne = [k for k, (_, _, velocity, _) in enumerate(timeline) if velocity is not None]
-    power_w = np.zeros(len(timeline))
-    if airborne:
-        velocity = np.array([timeline[k][2] for k in airborne])
-        air = velocity[:, :2] - wind.at(np.array([timeline[k][3] for k in airborne]))
-        power_w[airborne] = model.power_w(np.hypot(air[:, 0], air[:, 1]), velocity[:, 2])
-    return tuple(Phase(name, duration, float(power * duration))
-                 for (name, duration, _, _), power in zip(timeline, power_w.tolist(), strict=True))
+def _velocities(timeline: list[tuple[str, float, Sequence[float] | None, float]]) -> np.ndarray:
+    """The ground velocities of phases (m/s, [n, 3]); NaN for those on the ground."""
+    nan = [math.nan] * 3
+    return np.array([nan if v is None else v for _, _, v, _ in timeline],
+                    dtype=np.float64).reshape(-1, 3)
+
+
+def _power_w(velocity: np.ndarray, z_m: np.ndarray, model: RotorcraftModel,
+             wind: Wind) -> np.ndarray:
+    """The model's power (W) at each phase's air speed and climb rate (ground velocity
+    [n, 3], NaN on the ground: rotors idle, 0 W), all in one vectorised call."""
+    airborne = ~np.isnan(velocity[:, 0])
+    power_w = np.zeros(len(velocity))
+    if airborne.any():
+        flying = velocity[airborne]
+        air = flying[:, :2] - wind.at(z_m[airborne])
+        power_w[airborne] = model.power_w(np.hypot(air[:, 0], air[:, 1]), flying[:, 2])
+    return power_w
 
 
 __all__ = ["mission_flight", "corner_speed_mps", "FlightEstimate", "Phase",
