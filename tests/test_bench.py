@@ -15,6 +15,9 @@ from ecoflight_companion import maps
 from ecoflight_companion.energy import energy_model
 from ecoflight_companion.energy.flight_model import mission_flight
 from ecoflight_companion.energy.vehicle_limits import profile_limits
+from ecoflight_companion.planning.clearance import keepout
+from ecoflight_companion.bench.judge import flown_track_clear
+from ecoflight_companion.bench.report import lowest_share
 from ecoflight_companion.bench.runner import RUN_FILE, TRIALS_FILE, read_trials
 from ecoflight_companion.cli.bench import main
 from ecoflight_companion.bench.trial import (
@@ -79,6 +82,11 @@ def test_every_path_judged_and_legal(reference):
                 assert entry["bound"] and entry["legal"] is None
             else:
                 assert entry["legal"] is True, (algorithm, record["trial"])
+                # where the planner says every segment and corner cut keeps clear, the
+                # independent judge agrees
+                claimed = not (entry["unresolved"].get("segments")
+                               or entry["unresolved"].get("chords"))
+                assert entry["track_clear"] is True or not claimed, (algorithm, record["trial"])
             if record["speed"] != "auto":
                 assert entry["cruise_speed_mps"] == 3.0
 
@@ -197,3 +205,78 @@ def test_dask_local_cluster_gives_the_same_results(reference, tmp_path):
         assert bench(tmp_path, "--scheduler", cluster.scheduler_address) == 0
     assert contents(tmp_path) == contents(reference)
 
+
+
+# ----------------------------------------------------------------- the flown-track judge
+
+
+def _block_city():
+    heights = np.zeros((12, 12))
+    heights[4:6, 4:6] = 8.0  # one building of 2 x 2 columns, 8 m tall
+    return heights
+
+
+def test_track_judge_refuses_a_corner_cut_over_a_roof_and_passes_one_around_it():
+    heights = _block_city()
+    rules = dict(acceptance_radius_m=2.0, clearance_m=1.0, margin_m=0.0)
+    # both legs run along the building's outer faces, but the autopilot cuts the corner
+    # at (3.5, 6.5) 2 m before it: inside the triangle, over the roof at 5 m
+    hugging = [(3.5, 1.0, 5.0), (3.5, 6.5, 5.0), (9.0, 6.5, 5.0)]
+    around = [(1.0, 1.0, 5.0), (1.0, 9.0, 5.0), (9.0, 9.0, 5.0)]
+    assert flown_track_clear(heights, 1.0, [(3.5, 1.0, 5.0), (3.5, 6.5, 5.0)], **rules)
+    assert not flown_track_clear(heights, 1.0, hugging, **rules)
+    assert flown_track_clear(heights, 1.0, hugging, **{**rules, "acceptance_radius_m": 0.3})
+    assert flown_track_clear(heights, 1.0, around, **rules)
+    # above the roof by the clearance, the cut is clear; a hair lower, not
+    assert flown_track_clear(heights, 1.0, [(x, y, 9.0) for x, y, _ in hugging], **rules)
+    assert not flown_track_clear(heights, 1.0, [(x, y, 8.9) for x, y, _ in hugging], **rules)
+
+
+def test_track_judge_keeps_the_margin_and_counts_a_shared_roof_edge_as_over_the_roof():
+    heights = _block_city()
+    rules = dict(acceptance_radius_m=2.0, clearance_m=1.0)
+    # along the edge the building's two columns share: over the building, margin or not
+    assert not flown_track_clear(heights, 1.0, [(5.0, 0.5, 5.0), (5.0, 11.5, 5.0)],
+                                 margin_m=0.0, **rules)
+    # along the outer face itself, touching it: not over it, so clear with no margin
+    assert flown_track_clear(heights, 1.0, [(4.0, 0.5, 5.0), (4.0, 11.5, 5.0)], margin_m=0.0,
+                             **rules)
+    # half a metre from the face: clear with no margin, too near with 1 m of it
+    face = [(3.5, 0.5, 5.0), (3.5, 11.5, 5.0)]
+    assert flown_track_clear(heights, 1.0, face, margin_m=0.0, **rules)
+    assert not flown_track_clear(heights, 1.0, face, margin_m=1.0, **rules)
+    assert flown_track_clear(heights, 1.0, [(2.9, 0.5, 5.0), (2.9, 11.5, 5.0)], margin_m=1.0,
+                             **rules)
+
+
+def test_track_judge_never_fails_a_segment_the_planners_distance_rule_passes():
+    """Against `clearance.Keepout` (exact) on random segments: the sampled judge may miss
+    an intrusion thinner than its step, but never refuses a segment that is clear."""
+    rng = np.random.default_rng(3)
+    city = maps.random_city(30, 30, 12, 0.5, seed=4)
+    disagree = 0
+    for margin in (0.0, 1.0):
+        rule = keepout(city, clearance_m=1.0, margin_m=margin)
+        for _ in range(300):
+            a, b = rng.uniform([0, 0, 0], [30, 30, 12], size=(2, 3))
+            judged = flown_track_clear(city.heights, city.resolution, [a, b],
+                                       acceptance_radius_m=2.0, clearance_m=1.0, margin_m=margin)
+            exact = rule.segment_is_clear(a, b)
+            assert judged or not exact, (margin, a, b)
+            disagree += judged != exact
+    assert disagree <= 6  # of 600: only intrusions thinner than the sampling step
+
+
+def test_the_lowest_share_counts_only_rivals_whose_flight_keeps_clear():
+    def record(eco: float, rival: float, rival_clear: bool, eco_clear: bool = True) -> dict:
+        return {"results": {
+            "ecoflight": {"status": "ok", "energy_j": eco, "legal": True,
+                          "track_clear": eco_clear},
+            "shortest": {"status": "ok", "energy_j": rival, "legal": True,
+                         "track_clear": rival_clear}}}
+
+    records = [record(10.0, 9.0, False), record(10.0, 11.0, True), record(10.0, 9.5, True)]
+    assert lowest_share(records) == pytest.approx(2 / 3)
+    assert lowest_share(records, clear_only=False) == pytest.approx(1 / 3)
+    # EcoFlight's own flight must keep clear to count as lowest
+    assert lowest_share([record(1.0, 2.0, True, eco_clear=False)]) == 0.0

@@ -18,6 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy import stats  # noqa: E402
 
+from ecoflight_companion.bench.judge import SAMPLE_STEP_M  # noqa: E402
 from ecoflight_companion.bench.trial import RunConfig, make_city  # noqa: E402
 
 LABELS = {
@@ -119,16 +120,29 @@ def savings(records: list[dict], baseline: str, field: str = "energy_j") -> dict
     return {"mean_pct": mean, "ci_pct": half, "n": n, "lowest_share": lowest}
 
 
-def lowest_share(records: list[dict], field: str = "energy_j") -> float:
-    """Share of trials where EcoFlight is lowest of the obstacle-aware algorithms that found a path."""
+def keeps_clear(entry: dict) -> bool:
+    """Whether a flight keeps the experiment's rules: legal on the lattice (`legal`) and
+    clear of the buildings as flown, corner cuts included (`track_clear`; a record made
+    before that check counts as clear)."""
+    return entry.get("legal") is not False and entry.get("track_clear") is not False
+
+
+def lowest_share(records: list[dict], field: str = "energy_j", *, clear_only: bool = True
+                 ) -> float:
+    """Share of trials where EcoFlight is lowest of the obstacle-aware algorithms that found
+    a path; with `clear_only`, of those whose flight keeps clear (`keeps_clear`: a flight
+    that cuts a corner over a roof is no rival, and EcoFlight's own must keep clear to win).
+    """
     wins = []
     for record in records:
         entries = {a: e for a, e in record["results"].items()
                    if not e.get("bound") and e.get("status") == "ok"
                    and np.isfinite(e.get(field, float("nan")))}
         if "ecoflight" in entries and len(entries) > 1:
-            eco = entries.pop("ecoflight")[field]
-            wins.append(all(eco <= e[field] * (1 + _TIE) for e in entries.values()))
+            eco = entries.pop("ecoflight")
+            rivals = [e for e in entries.values() if keeps_clear(e) or not clear_only]
+            wins.append((keeps_clear(eco) or not clear_only)
+                        and all(eco[field] <= e[field] * (1 + _TIE) for e in rivals))
     return float(np.mean(wins)) if wins else float("nan")
 
 
@@ -179,36 +193,45 @@ def summary_markdown(records: list[dict], run: RunConfig) -> str:
         "Direct ignores obstacles: it is a lower bound, never flown. Means ± 95 % confidence "
         "half-width (Student t). A saving is 100·(E_baseline − E_EcoFlight)/E_baseline per "
         "trial, and (in brackets) the share of trials where EcoFlight's energy is not above "
-        "the baseline's; against Direct, the figure is how far EcoFlight lies above the bound.",
+        "the baseline's; against Direct, the figure is how far EcoFlight lies above the bound. "
+        "A flight keeps clear when every leg and every corner cut at the acceptance radius "
+        "keeps the clearance and margin from the buildings (`bench.judge`, sampled every "
+        f"{SAMPLE_STEP_M * 100:g} cm; 'cuts unclear' counts those that do not). 'EcoFlight "
+        "lowest' is the share of trials where its flight keeps clear and costs no more than "
+        "any other obstacle-aware flight that keeps clear; in brackets, against every flight, "
+        "clear or not.",
         "",
         "## EcoFlight's saving against each baseline (flown energy, %)",
         "",
         "| model | density | speed | " + " | ".join(LABELS.get(b, b) for b in baselines)
-        + " | EcoFlight lowest of obstacle-aware |",
+        + " | EcoFlight lowest of obstacle-aware (of all) |",
         "|---|---|---|" + "---|" * len(baselines) + "---|",
     ]
     for key in configurations(records):
         group = groups[key]
         cells = [_saving_cell(savings(group, b), b in bound) for b in baselines]
         lines.append(f"| {key[0]} | {key[1]:.0%} | {_speed_label(key[2])} | "
-                     + " | ".join(cells) + f" | {_share(lowest_share(group))} |")
+                     + " | ".join(cells) + f" | {_share(lowest_share(group))} "
+                     f"({_share(lowest_share(group, clear_only=False))}) |")
     for key in configurations(records):
         group = groups[key]
         lines += ["", f"## {key[0]} model, density {key[1]:.0%}, {_speed_label(key[2])} "
                       f"({len(group)} trials)", "",
-                  "| algorithm | paths | illegal | energy kJ | lattice energy kJ | length m "
-                  "| cruise m/s | planning ms | EcoFlight saving % (lowest) "
+                  "| algorithm | paths | illegal | cuts unclear | energy kJ | lattice energy kJ "
+                  "| length m | cruise m/s | planning ms | EcoFlight saving % (lowest) "
                   "| lattice saving % (lowest) |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
         for algorithm in algorithms:
             entries = [r["results"].get(algorithm, {}) for r in group]
             ok = [e for e in entries if e.get("status") == "ok"]
             illegal = sum(1 for e in ok if e.get("legal") is False)
+            unclear = sum(1 for e in ok if e.get("track_clear") is False)
             statuses = sorted({e.get("status", "missing") for e in entries} - {"ok"})
             row = [
                 LABELS.get(algorithm, algorithm),
                 f"{len(ok)}/{len(entries)}" + (f" ({', '.join(statuses)})" if statuses else ""),
                 "n/a" if algorithm in bound else str(illegal),
+                "n/a" if algorithm in bound else str(unclear),
             ]
             for field, scale in (("energy_j", 1e3), ("lattice_energy_j", 1e3), ("length_m", 1.0),
                                  ("cruise_speed_mps", 1.0), ("planning_s", 1e-3)):

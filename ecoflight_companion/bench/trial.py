@@ -27,6 +27,7 @@ import numpy as np
 from scipy import ndimage
 
 from ecoflight_companion import maps
+from ecoflight_companion.bench.judge import flown_track_clear
 from ecoflight_companion.energy import EnergyModel, energy_model
 from ecoflight_companion.errors import EcoFlightError, NoPathError, PlanInputError
 from ecoflight_companion.planning import ALGORITHMS, PlanResult, plan
@@ -184,7 +185,11 @@ def evaluate(result: PlanResult, city: maps.ObstacleMap, occupancy: maps.Occupan
     ``energy_j`` and ``duration_s`` are the waypoints as flown at the path's
     cruise speed (`planning.result.flown`: the flight model for the rotorcraft
     model, the paper model's own constant-speed sum for the paper model); ``lattice_energy_j`` the model's edge costs along the lattice
-    cells at that speed; ``legal`` is `is_legal`, or None for a bound.
+    cells at that speed; ``legal`` is `is_legal`, or None for a bound; ``track_clear``
+    whether the flight as the autopilot flies it, its corners cut at the acceptance
+    radius, keeps the clearance and margin from every building (`judge.flown_track_clear`,
+    independent of the planners' own rules), or None for a bound; ``unresolved`` what the
+    planner itself reported it could not make keep its rules (`PlanResult.unresolved`).
     """
     waypoints = np.asarray(result.waypoints_m, dtype=float)
     speed = float(result.cruise_speed_mps)
@@ -195,6 +200,10 @@ def evaluate(result: PlanResult, city: maps.ObstacleMap, occupancy: maps.Occupan
         "status": "ok",
         "bound": bool(result.is_bound),
         "legal": None if result.is_bound else is_legal(city, occupancy, result.cells, waypoints),
+        "track_clear": None if result.is_bound else flown_track_clear(
+            city.heights, city.resolution, waypoints, acceptance_radius_m=result.acceptance_radius_m,
+            clearance_m=result.clearance_m, margin_m=result.margin_m),
+        "unresolved": dict(result.unresolved),
         "energy_j": energy_j,
         "lattice_energy_j": path_cost(result.cells, table),
         "length_m": float(np.linalg.norm(np.diff(waypoints, axis=0), axis=1).sum()),

@@ -29,14 +29,17 @@ own that price the legs as they are flown:
   more clearance above the roofs (`slack_problem`), and flown two ways: its legs'
   ends as waypoints, and its lattice walk string-pulled like any lattice path.
 
-It keeps the one of least `result.flown` energy (of those that leave fewest
-places breaking a rule unresolved, `refine.Waypoints`) and refines its waypoints
-with every edit judged by the flight model (`result.polish_as_flown`). Every
-candidate keeps every rule the first one does (the same simplifier and checks).
-Measured on the paper's experiment (docs/results, 1800 trials), EcoFlight's
-flight is the cheapest of the obstacle-aware ones in 67.8 % of trials with the
-first two, in 84.5 % with the any-angle route too, 88.7 % refined as flown, 90.7 %
-with the any-angle route flown both ways.
+Every candidate's waypoints are polished, then refined with every edit judged by
+the flight model (`result.polish_as_flown`), and it keeps the one of least
+`result.flown` energy (of those that leave fewest places breaking a rule
+unresolved, `refine.Waypoints`). Every candidate keeps every rule the first one
+does (the same simplifier and checks). Measured on the paper's experiment
+(docs/results, 1800 trials), EcoFlight's flight is the cheapest of the
+obstacle-aware ones in 67.8 % of trials with the first two, in 84.5 % with the
+any-angle route too, 88.7 % with the chosen one refined as flown, 90.7 % with the
+any-angle route flown both ways, 92.2 % with every candidate refined as flown
+(the flight the constant-speed polish prefers is often not the one that refines
+cheapest as flown: on the rotorcraft's 900 trials 90.1 -> 93.1 %).
 
 The baselines' own routes (least length, the straight line with detours) are
 deliberately not candidates: EcoFlight would then win the paper's comparison
@@ -190,15 +193,16 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str,
     if angle is not None:
         spent += angle.expansions
         flights += _any_angle_flights(problem, angle, angle_mps, automatic)
-    flights = [polish_flight(problem, f) for f in flights]
+    # each polished, then refined against the flight model itself (the polish ranks by the
+    # constant-speed sum): the flight chosen by the constant-speed polish's outcome is
+    # often not the one that refines cheapest as flown
+    flights = [polish_as_flown(problem, polish_flight(problem, f)) for f in flights]
     # a flight whose every segment and corner cut is clear before one that is not, then
     # the one that leaves fewest places unresolved, then energy
     best = min(flights, key=lambda f: (f.unresolved.get("segments", 0)
                                         + f.unresolved.get("chords", 0),
                                         sum(f.unresolved.values()), f.energy_j))
-    # its waypoints refined against the flight model itself (the polish ranks by the
-    # constant-speed sum), then the speed that flies the moved corners cheapest
-    best = polish_as_flown(problem, best)
+    # then the speed that flies the moved corners cheapest
     return (best_flown_speed(problem, best) if automatic else best), spent
 
 

@@ -46,6 +46,8 @@ FLOWN_SPEED_XTOL_MPS = 1e-3
 #: before it takes the cheapest. On the rotorcraft's 180 trials 0-19 of docs/results,
 #: EcoFlight won 87.2 % so (81.7 % without), 90.0 % flying every move, which on the bundled
 #: city's demo route took 405 more flight-model runs per plan where this takes 55 (of 170).
+#: With every candidate refined so (`candidates.least_energy_flight`), 166 of those 180
+#: trials, and flying 12 moves a corner 167, steps of (8, 4, 2, 1) 168: kept as it is.
 FLOWN_POLISH_STEPS = (4, 2, 1)
 FLOWN_POLISH_ROUNDS = 2
 FLOWN_POLISH_CONFIRM = 4
@@ -368,8 +370,8 @@ def polish_as_flown(problem: Problem, flight: Flight) -> Flight:
     slowing for the turn, the speeding up after it, and a climb held to the vertical
     limit (issue 14: on the bundled city's docstring route it moved the first corner
     8 m on and 2 m up, 2.9 % cheaper as flown). Each move tried is one flight-model run
-    (about 0.3 ms), so EcoFlight refines only the flight it chose, flying the
-    FLOWN_POLISH_CONFIRM best-ranked moves of a corner;
+    (about 0.1 ms), so it flies only the FLOWN_POLISH_CONFIRM best-ranked moves of a
+    corner;
     a model without a power curve (the paper's) is flown as its constant-speed sum, which
     `polish_flight` has minimised already: unchanged.
     """
