@@ -441,3 +441,24 @@ def test_a_kept_flown_legs_route_is_certified_near_least_at_the_new_speed():
                 searched += 1
         assert legs_route_at(problem, speed, first) == (first, 0)
     assert kept >= 1 and searched >= 1
+
+
+def test_every_candidate_is_refined_as_flown_so_a_later_one_can_win():
+    """Issue 14, a trial of the paper's experiment (rotorcraft, 30 %, 3 m/s, trial 2):
+    the candidate the constant-speed polish preferred flew 2686 J once refined as flown,
+    1.4 % dearer than Direct Path Distance A*'s 2649 J; another candidate refines to
+    2599 J. Refining every candidate as flown, EcoFlight flies the cheaper."""
+    from ecoflight_companion.bench.trial import RunConfig, draw_endpoints, make_city
+
+    run = RunConfig()
+    city = make_city(run, 0.3, 2)
+    occupancy = maps.occupancy(city, clearance_m=run.clearance_m, margin_m=run.margin_m)
+    start, goal, _ = draw_endpoints(city, occupancy, run, 0.3, 2)
+    model = energy.energy_model("rotorcraft")
+    energies = {}
+    for algorithm in ("ecoflight", "direct_astar"):
+        result = plan(city, start, goal, model, algorithm=algorithm, speed=3.0,
+                      clearance_m=run.clearance_m, margin_m=run.margin_m)
+        energies[algorithm] = flown(model, result.waypoints_m, 3.0,
+                                    acceptance_radius_m=result.acceptance_radius_m)[0]
+    assert energies["ecoflight"] < 0.99 * energies["direct_astar"], energies

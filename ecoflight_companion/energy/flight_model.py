@@ -236,6 +236,19 @@ def _leg(length_m: float, v_in: float, v_max: float, v_out: float, accel: float,
 
 
 @njit(cache=True)
+def _rest_to_rest_peak_mps(length_m: float, accel: float, jerk: float) -> float:
+    """The top speed (m/s) of a move from rest to rest over `length_m`, as `_speed_change`
+    speeds up and slows down: the v for which v t(v) = length, t(v) the time to reach v."""
+    if length_m <= 0.0:
+        return 0.0
+    knee = accel * accel / jerk  # above this speed the acceleration reaches its limit
+    if length_m <= 2.0 * knee * math.sqrt(knee / jerk):  # 2 v sqrt(v / j) = length
+        return (0.5 * length_m * math.sqrt(jerk)) ** (2.0 / 3.0)
+    lead = accel / jerk  # v^2 / a + v a / j = length
+    return 0.5 * accel * (-lead + math.sqrt(lead * lead + 4.0 * length_m / accel))
+
+
+@njit(cache=True)
 def _legs(lengths_m: np.ndarray, horizontals_m: np.ndarray, rises_m: np.ndarray,
           turn_norms: np.ndarray, turn_dots: np.ndarray, cruise_mps: float, climb_mps: float,
           descent_mps: float, accel: float, jerk: float, corner_accel: float, radius_m: float,
@@ -243,6 +256,13 @@ def _legs(lengths_m: np.ndarray, horizontals_m: np.ndarray, rises_m: np.ndarray,
     """`_leg` of every leg (float64 [L, 6]): its top speed within the horizontal and
     vertical limits, the corner speeds at its ends (at rest before the first leg and after
     the last), PX4's corners and braking when `px4`.
+
+    ArduPilot (not `px4`) plans each leg as an S-curve from rest to rest and blends it
+    with the next only around the corner (AC_WPNav, SCurve: the next leg's track is
+    made ending at rest), so no leg is flown faster than a move from rest to rest over
+    its length would peak (`_rest_to_rest_peak_mps`): on ArduCopter SITL an 8 m leg
+    between two gentle corners was flown at 2.2-2.4 m/s, where the corners alone
+    allowed 8.
 
     Leg k runs `lengths_m[k]`, `horizontals_m[k]` of it level, rising `rises_m[k]`; the
     corner between legs k and k + 1 turns by acos(turn_dots[k] / turn_norms[k]) (the
@@ -257,6 +277,8 @@ def _legs(lengths_m: np.ndarray, horizontals_m: np.ndarray, rises_m: np.ndarray,
             cap = min(cap, climb_mps * length / rise)
         elif rise < 0:
             cap = min(cap, descent_mps * length / -rise)
+        if not px4:
+            cap = min(cap, _rest_to_rest_peak_mps(length, accel, jerk))
         v_max[k] = cap
     corners = np.zeros(legs + 1)
     for k in range(legs - 1):
