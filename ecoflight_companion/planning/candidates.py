@@ -13,10 +13,9 @@ in docs/results). Its edges are costed one lattice move at a time, so
   where the string pulling can cut corners.
 
 So the route the search prefers may, once flown, cost more than another that
-the lattice prices higher. EcoFlight therefore also flies, exactly as its own
-path (`result.flight_from_cells` at a fixed speed, `result.flight_at_best_speed`
-at "auto", then the corner polish of `result.make_result`), two routes of its
-own that price the legs as they are flown:
+the lattice prices higher. EcoFlight therefore also flies, simplified like its
+own path (`result.flight_from_cells`), two routes of its own that price the legs
+as they are flown:
 
 - the least-cost route of the lattice costed as flown legs (`leg_table`): every
   move priced as a stretch of a long straight leg in its direction, its rise or
@@ -64,7 +63,6 @@ from ecoflight_companion.planning.result import (
     Flight,
     best_flown_speed,
     best_speed_mps,
-    flight_at,
     flight_from_cells,
     flight_from_waypoints,
     polish_as_flown,
@@ -76,6 +74,10 @@ from ecoflight_companion.planning.costs import edge_cost_table
 LEG_MOVES = 64
 #: A move priced as part of a descending leg costs at least this share of the cheapest move.
 LEAST_MOVE_SHARE = 0.05
+#: At "auto", how many more times a candidate is refined as flown at its new best speed.
+FLOWN_SPEED_ROUNDS = 1
+#: A best flown speed this close (m/s) to the one refined at is not refined at again.
+SPEED_TOLERANCE_MPS = 0.05
 
 
 def leg_table(problem: Problem, speed_mps: float) -> np.ndarray:
@@ -151,13 +153,11 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str,
     """The cheapest as flown of `flight` (EcoFlight's own), the flown-legs route's and the
     any-angle route's.
 
-    The candidate routes are flown as `flight` was: at the fixed speed
-    (`result.flight_from_cells`), or with "auto" at their own best speed
-    (`result.flight_at_best_speed`; the any-angle route searched at the speed `flight`
-    flies best and its two flights made at the speed best for its legs; `flight` gets
-    `result.best_flown_speed`); every flight is polished
-    (`result.polish_flight`) and the cheapest of those with fewest rules unresolved is
-    returned (with "auto", at the speed that flies its polished waypoints cheapest).
+    The flown-legs route is made at `flight`'s speed (`result.flight_from_cells`); the
+    any-angle route is searched at the speed `flight` flies best and, with "auto", its two
+    flights made at the speed best for its legs. Every flight is polished and refined as
+    flown (`refined_as_flown`: with "auto", at the speed that flies its refined corners
+    cheapest), and the cheapest of those with fewest rules unresolved is returned.
 
     Parameters
     ----------
@@ -184,7 +184,11 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str,
     cells = route.cells
     flights = [best_flown_speed(problem, flight) if automatic else flight]
     if not np.array_equal(cells, flight.cells):
-        flights.append(flight_at(problem, cells, speed if automatic else flight.speed_mps))
+        # at the speed EcoFlight's own flight was made at ("auto": its search's speed): made
+        # at its own constant-speed best, a route's short legs are simplified for a speed
+        # the flight will not fly (on trials 0-39 of docs/results at auto speed, 111 of the
+        # rotorcraft's 120 trials won so, 109 the other way)
+        flights.append(flight_from_cells(problem, cells, flight.speed_mps))
     # its legs keep a slack above roofs for the autopilot's altitude lag (`slack_problem`);
     # priced at the speed EcoFlight's own flight flies best (a leg's cost per metre depends
     # on it: a steep descent at a fast cruise is slowed to the descent limit)
@@ -196,14 +200,38 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str,
     # each polished, then refined against the flight model itself (the polish ranks by the
     # constant-speed sum): the flight chosen by the constant-speed polish's outcome is
     # often not the one that refines cheapest as flown
-    flights = [polish_as_flown(problem, polish_flight(problem, f)) for f in flights]
+    flights = [refined_as_flown(problem, f, automatic) for f in flights]
     # a flight whose every segment and corner cut is clear before one that is not, then
     # the one that leaves fewest places unresolved, then energy
     best = min(flights, key=lambda f: (f.unresolved.get("segments", 0)
                                         + f.unresolved.get("chords", 0),
                                         sum(f.unresolved.values()), f.energy_j))
-    # then the speed that flies the moved corners cheapest
-    return (best_flown_speed(problem, best) if automatic else best), spent
+    return (refined_at_its_speed(problem, best) if automatic else best), spent
+
+
+def refined_as_flown(problem: Problem, flight: Flight, automatic: bool) -> Flight:
+    """`flight` polished (`result.polish_flight`), then refined as flown
+    (`result.polish_as_flown`) at its speed; with `automatic`, then flown at the speed that
+    flies its refined corners cheapest (`result.best_flown_speed`)."""
+    refined = polish_as_flown(problem, polish_flight(problem, flight))
+    return best_flown_speed(problem, refined) if automatic else refined
+
+
+def refined_at_its_speed(problem: Problem, flight: Flight) -> Flight:
+    """`flight` (at its best flown speed) refined as flown again at that speed, and flown at
+    its new best, while that lowers the energy and moves the speed by more than
+    SPEED_TOLERANCE_MPS (at most FLOWN_SPEED_ROUNDS times): a short leg costs more the
+    faster the cruise (the autopilot cannot reach the cruise on it), so which corners are
+    worth moving depends on the speed, and the speed on the corners."""
+    for _ in range(FLOWN_SPEED_ROUNDS):
+        again = best_flown_speed(problem, polish_as_flown(problem, flight))
+        if again.energy_j >= flight.energy_j:
+            break
+        moved = abs(again.speed_mps - flight.speed_mps) > SPEED_TOLERANCE_MPS
+        flight = again
+        if not moved:
+            break
+    return flight
 
 
 def _any_angle_flights(problem: Problem, route: AnyAngleRoute, speed_mps: float,
