@@ -180,3 +180,23 @@ def test_px4_corners_use_a_share_of_its_acceleration_and_take_off_slowly():
     flight = mission_flight([(0, 0, 20)], 5.0, limits, model, takeoff_from_z_m=0.0)
     takeoff_s = sum(p.duration_s for p in flight.phases if p.name == "take-off")
     assert 10 / 1.5 + 10 / 3.0 < takeoff_s < 10 / 1.5 + 10 / 3.0 + 3.0 + 2.0
+
+
+def test_ardupilot_missions_with_a_short_leg_are_priced_and_ranked_as_sitl_flew_them():
+    # Flown on ArduCopter SITL (its default parameters, COPTER_PARAMS; 10 m/s asked, take-off
+    # from and landing to the ground at z 0): the same trip as 3 waypoints, and as 5 with an
+    # 8.3 m leg between gentle corners, which SITL crossed at 2.2-2.4 m/s (AC_WPNav plans
+    # every leg as an S-curve ending at rest). Battery energy counted, and duration.
+    flown = {
+        ((4.5, 4.5, 2.5), (67.5, 10.5, 22.5), (230.5, 212.5, 30.5)): (30_500.0, 88.5),
+        ((4.5, 4.5, 2.5), (61.5, 8.5, 17.5), (68.5, 12.5, 19.5), (128.5, 79.5, 27.5),
+         (230.5, 212.5, 30.5)): (31_900.0, 93.5),
+    }
+    predicted = {}
+    for waypoints, (energy_j, duration_s) in flown.items():
+        flight = mission_flight(waypoints, 10.0, LIMITS, MODEL, takeoff_from_z_m=0.0,
+                                land_to_z_m=0.0)
+        assert flight.energy_j == pytest.approx(energy_j, rel=0.03)
+        assert flight.duration_s == pytest.approx(duration_s, rel=0.03)
+        predicted[len(waypoints)] = flight.energy_j
+    assert predicted[5] > predicted[3]  # as SITL: the short leg costs more than it saves

@@ -9,6 +9,9 @@ docs/results/sitl_flights.md):
 - each leg at the cruise speed asked, or slower where the leg's climb or
   descent would exceed the vertical limits (the speed along the leg is
   scaled so that both hold);
+- ArduPilot: no leg faster than a move from rest to rest over its length would
+  peak (AC_WPNav plans every leg as an S-curve ending at rest, the next one
+  blended in only around the corner), so short legs are flown slowly;
 - speeding up and slowing down at its acceleration limit, jerk-limited
   (S-curves: reaching the acceleration takes a / jerk seconds);
 - slowing for corners: through a turn of angle theta with acceptance radius

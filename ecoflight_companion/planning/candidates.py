@@ -38,7 +38,9 @@ obstacle-aware ones in 67.8 % of trials with the first two, in 84.5 % with the
 any-angle route too, 88.7 % with the chosen one refined as flown, 90.7 % with the
 any-angle route flown both ways, 92.2 % with every candidate refined as flown
 (the flight the constant-speed polish prefers is often not the one that refines
-cheapest as flown: on the rotorcraft's 900 trials 90.1 -> 93.1 %).
+cheapest as flown: on the rotorcraft's 900 trials 90.1 -> 93.1 %); 93.1 % with the
+flight model's rest-to-rest legs (`flight_model._legs`) and, at "auto", the chosen
+flight refined again at its best flown speed (`refined_at_its_speed`).
 
 The baselines' own routes (least length, the straight line with detours) are
 deliberately not candidates: EcoFlight would then win the paper's comparison
