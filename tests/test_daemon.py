@@ -24,7 +24,7 @@ import numpy as np
 import pymap3d
 import pytest
 
-from ecoflight_companion import maps
+from ecoflight_companion import maps, planning
 
 from ecoflight_companion.cli import daemon
 
@@ -32,6 +32,7 @@ from ecoflight_companion.vehicle import link
 from ecoflight_companion.vehicle.mission_transfer import compare_missions
 
 from ecoflight_companion.service import prepare, upload_request
+from ecoflight_companion.service.context import DEFAULT_KEEP_SEARCHES_MB
 from ecoflight_companion.service.api import GOAL_BODY, OPENAPI, BadRequest, make_app, parse_goal
 from ecoflight_companion.atomic_file import write_json_atomic
 from ecoflight_companion.service.state import StateDir
@@ -313,6 +314,18 @@ def test_bad_goals_are_4xx_sentences_and_send_nothing(flight):
     assert status == 405 and body["error"].endswith(".")
 
 
+def _as_the_daemon_plans(make):
+    """`make()` in this process keeping searches from empty, as the daemon's planning worker
+    does (`service.worker`): its first plan to a goal grows the goal's tree backwards, whose
+    least-cost path may be another of equal cost than a plain search's, and so fly a
+    little differently."""
+    planning.keep_searches(DEFAULT_KEEP_SEARCHES_MB)
+    try:
+        return make()
+    finally:
+        planning.keep_searches(0)
+
+
 def test_a_goal_is_uploaded_verified_shown_and_flown_to_the_end(flight):
     running, mocks, _ = flight
     status, body = running.post("/v1/goals", json={"goal": GOAL_M})
@@ -339,8 +352,9 @@ def test_a_goal_is_uploaded_verified_shown_and_flown_to_the_end(flight):
                               relative_alt_m=0.0, battery=link.Battery(1.0, None, None),
                               landed=True, params=params)
     city = maps.load(running.map_path)
-    expected = {wind: prepare.prepare(city, default_profile(), state, upload_request.UploadRequest(
-        map_path=running.map_path, goal_m=tuple(GOAL_M), wind=wind)).energy_j
+    expected = {wind: _as_the_daemon_plans(lambda: prepare.prepare(
+        city, default_profile(), state, upload_request.UploadRequest(
+            map_path=running.map_path, goal_m=tuple(GOAL_M), wind=wind))).energy_j
         for wind in (WIND_MPS, (0.0, 0.0))}
     assert body["summary"]["energy_j"] == pytest.approx(expected[WIND_MPS], abs=0.1)
     assert abs(expected[WIND_MPS] - expected[(0.0, 0.0)]) > 1.0

@@ -75,9 +75,11 @@ def test_compare_json_and_plot(capsys, city_file, tmp_path):
     assert [r["algorithm"] for r in results] == list(ALGORITHMS)
     by_name = {r["algorithm"]: r for r in results}
     assert by_name["direct"]["is_bound"] is True
-    for name in ALGORITHMS:  # same speed, so the same edge costs: EcoFlight's are least
+    # the same speed and judge: EcoFlight's mission flies cheapest here (its cells are the
+    # route it flies, not always its least-cost lattice path: `planning.candidates`)
+    for name in ALGORITHMS:
         if name != "direct":
-            assert by_name["ecoflight"]["lattice_energy_j"] <= by_name[name]["lattice_energy_j"]
+            assert by_name["ecoflight"]["energy_j"] <= by_name[name]["energy_j"]
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
 
 
