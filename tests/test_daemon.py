@@ -314,14 +314,14 @@ def test_bad_goals_are_4xx_sentences_and_send_nothing(flight):
     assert status == 405 and body["error"].endswith(".")
 
 
-def _as_the_daemon_plans(make):
-    """`make()` in this process keeping searches from empty, as the daemon's planning worker
+def _as_the_daemon_plans(make, *args):
+    """`make(*args)` in this process keeping searches from empty, as the daemon's planning worker
     does (`service.worker`): its first plan to a goal grows the goal's tree backwards, whose
     least-cost path may be another of equal cost than a plain search's, and so fly a
     little differently."""
     planning.keep_searches(DEFAULT_KEEP_SEARCHES_MB)
     try:
-        return make()
+        return make(*args)
     finally:
         planning.keep_searches(0)
 
@@ -352,10 +352,11 @@ def test_a_goal_is_uploaded_verified_shown_and_flown_to_the_end(flight):
                               relative_alt_m=0.0, battery=link.Battery(1.0, None, None),
                               landed=True, params=params)
     city = maps.load(running.map_path)
-    expected = {wind: _as_the_daemon_plans(lambda: prepare.prepare(
-        city, default_profile(), state, upload_request.UploadRequest(
-            map_path=running.map_path, goal_m=tuple(GOAL_M), wind=wind))).energy_j
-        for wind in (WIND_MPS, (0.0, 0.0))}
+    expected = {wind: _as_the_daemon_plans(prepare.prepare, city, default_profile(), state,
+                                           upload_request.UploadRequest(
+                                               map_path=running.map_path, goal_m=tuple(GOAL_M),
+                                               wind=wind)).energy_j
+                for wind in (WIND_MPS, (0.0, 0.0))}
     assert body["summary"]["energy_j"] == pytest.approx(expected[WIND_MPS], abs=0.1)
     assert abs(expected[WIND_MPS] - expected[(0.0, 0.0)]) > 1.0
     shown = running.get("/v1/status")[1]
