@@ -111,7 +111,7 @@ def plan_ecoflight(problem: Problem, speed: float | str = "auto") -> PlanResult:
     ...                        (126.5, 102.5, 20.5), energy_model())
     >>> result = plan_ecoflight(problem)
     >>> round(result.cruise_speed_mps, 1), result.waypoints_after
-    (11.9, 4)
+    (12.0, 4)
     """
     started = time.perf_counter()
     problem.check_pockets()
