@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from ecoflight_companion import energy, maps
+from ecoflight_companion.bench.judge import flown_lines
 from ecoflight_companion.planning import ALGORITHMS, make_problem, plan
 from ecoflight_companion.planning.clearance import keepout, segment_is_clear
 from ecoflight_companion.planning.corners import COLLINEAR_DEG, corner_chord, is_collinear
@@ -91,17 +92,6 @@ def least_gap(a, b, boxes, margin, clearance):
     clearance, if it is below `margin` or near it (else at least that, or inf)."""
     gaps = horizontal_gaps(a, b, boxes, margin, clearance)
     return float(gaps.min()) if len(gaps) else np.inf
-
-
-def flown_lines(waypoints_m, radius=RADIUS):
-    """The legs, then every corner's cut chord (radius before to radius after)."""
-    w = np.asarray(waypoints_m, float)
-    lines = [(w[k], w[k + 1]) for k in range(len(w) - 1)]
-    for k in range(1, len(w) - 1):
-        u, v = w[k] - w[k - 1], w[k + 1] - w[k]
-        lu, lv = np.linalg.norm(u), np.linalg.norm(v)
-        lines.append((w[k] - u * min(radius, lu) / lu, w[k] + v * min(radius, lv) / lv))
-    return lines
 
 
 def worst_gap(waypoints_m, boxes, margin, clearance, radius=RADIUS):
@@ -207,7 +197,7 @@ def test_issue_case_5m_layers_the_plan_keeps_the_clearance(margin):
             if margin == 0.0:
                 # no margin: nothing of the flight may be over a footprint lower than
                 # top + clearance (to the judge's tolerance)
-                for p, q in flown_lines(result.waypoints_m):
+                for p, q in flown_lines(result.waypoints_m, RADIUS):
                     assert least_gap(p, q, boxes, 1e-9, 2.0 - TOLERANCE_M) > 0.0
             else:
                 assert_flight_keeps(result, city, margin, 2.0, boxes=boxes)

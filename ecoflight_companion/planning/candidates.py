@@ -76,10 +76,6 @@ from ecoflight_companion.planning.costs import edge_cost_table
 LEG_MOVES = 64
 #: A move priced as part of a descending leg costs at least this share of the cheapest move.
 LEAST_MOVE_SHARE = 0.05
-#: At "auto", how many more times a candidate is refined as flown at its new best speed.
-FLOWN_SPEED_ROUNDS = 1
-#: A best flown speed this close (m/s) to the one refined at is not refined at again.
-SPEED_TOLERANCE_MPS = 0.05
 
 
 def leg_table(problem: Problem, speed_mps: float) -> np.ndarray:
@@ -221,19 +217,12 @@ def refined_as_flown(problem: Problem, flight: Flight, automatic: bool) -> Fligh
 
 def refined_at_its_speed(problem: Problem, flight: Flight) -> Flight:
     """`flight` (at its best flown speed) refined as flown again at that speed, and flown at
-    its new best, while that lowers the energy and moves the speed by more than
-    SPEED_TOLERANCE_MPS (at most FLOWN_SPEED_ROUNDS times): a short leg costs more the
-    faster the cruise (the autopilot cannot reach the cruise on it), so which corners are
-    worth moving depends on the speed, and the speed on the corners."""
-    for _ in range(FLOWN_SPEED_ROUNDS):
-        again = best_flown_speed(problem, polish_as_flown(problem, flight))
-        if again.energy_j >= flight.energy_j:
-            break
-        moved = abs(again.speed_mps - flight.speed_mps) > SPEED_TOLERANCE_MPS
-        flight = again
-        if not moved:
-            break
-    return flight
+    its new best, if that lowers the energy: a short leg costs more the faster the cruise
+    (the autopilot cannot reach the cruise on it), so which corners are worth moving depends
+    on the speed, and the speed on the corners (a second such round gained no trial of
+    docs/results' 0-39 at auto speed)."""
+    again = best_flown_speed(problem, polish_as_flown(problem, flight))
+    return again if again.energy_j < flight.energy_j else flight
 
 
 def _any_angle_flights(problem: Problem, route: AnyAngleRoute, speed_mps: float,
