@@ -29,6 +29,12 @@ simplification, baselines not included) is timed apart. The variants:
   from FILE, for before/after figures in one run (its `plan()` time patches
   `problem.lattice_search`).
 
+The replan (on the real maps): the daemon's plan from S, then its replan from
+the point REPLAN_AFTER_M along the flight it planned ("along": the vehicle on
+its track, which flies the kept flight on) and from REPLAN_ASIDE_M beside that
+point ("aside": off the track, a search from the kept tree), each against a
+fresh plan from the same point (`run_replan`).
+
 Expansions per second are given by wall time and by the process's CPU time
 (the fairer figure on a shared machine); the plan's CPU time beside its wall time shows
 how much of it ran on a second core (EcoFlight's two first searches run on two threads).
@@ -59,6 +65,8 @@ CASES = [(400, 400, 60, 0.30), (400, 400, 60, 0.50), (400, 400, 60, 0.75),
 REAL_MAPS = ("city", "city2k", "malmo")
 #: How far along its planned flight the vehicle has flown when the replan is asked, m.
 REPLAN_AFTER_M = 50.0
+#: How far beside that point the vehicle is for the off-track replan, m.
+REPLAN_ASIDE_M = 10.0
 #: The kept-search budget of the replan measurement (`planning.keep_searches`), MB.
 KEEP_MB = 1500.0
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -316,18 +324,36 @@ def point_along(waypoints_m: np.ndarray, distance_m: float) -> np.ndarray:
     return waypoints_m[i] + (waypoints_m[i + 1] - waypoints_m[i]) * (distance_m - done[i]) / legs[i]
 
 
+def point_aside(occ, city, waypoints_m: np.ndarray, distance_m: float) -> np.ndarray:
+    """A free point REPLAN_ASIDE_M beside the flight (level, square to its leg) `distance_m`
+    along it: a vehicle blown off its track."""
+    from ecoflight_companion import maps
+
+    on = point_along(waypoints_m, distance_m)
+    done = np.cumsum(np.linalg.norm(np.diff(waypoints_m, axis=0), axis=1))
+    i = min(int(np.searchsorted(done, distance_m)), len(done) - 1)
+    leg = waypoints_m[i + 1] - waypoints_m[i]
+    square = np.array([-leg[1], leg[0], 0.0]) / max(float(np.hypot(leg[0], leg[1])), 1e-9)
+    for side in (1.0, -1.0, 1.5, -1.5, 2.0, -2.0):
+        here = on + side * REPLAN_ASIDE_M * square
+        if occ.is_free(*maps.enu_to_cell(city, *here)):
+            return here
+    raise RuntimeError("no free point beside the flight")
+
+
 def run_replan(case: str, repeats: int) -> dict | None:
     """The daemon's replan after REPLAN_AFTER_M of flight, fresh against kept searches.
 
-    For each route: plan S -> G (the flight flown), A = the point REPLAN_AFTER_M along
-    it. Each repeat times plan(A -> G) with nothing kept (fresh), then, in a process
-    keeping searches (`planning.keep_searches`, as the daemon's worker does), plan(S ->
-    G) and the timed replan plan(A -> G). Search level: the first search of an automatic
-    plan from A (its table at the rounded max-range speed), by a fresh `lattice_search`
+    For each route: the daemon's plan S -> G (in a process keeping searches,
+    `planning.keep_searches`, as the daemon's worker does: the flight its vehicle flies).
+    Two replan points: A, REPLAN_AFTER_M along that flight ("along": on its track), and
+    B, REPLAN_ASIDE_M beside A ("aside": off the track, the replan searches). Each repeat
+    times plan(X -> G) with nothing kept (fresh), then, keeping searches, plan(S -> G)
+    and the timed replan plan(X -> G). Search level: the first search of an automatic
+    plan from X (its table at the rounded max-range speed), by a fresh `lattice_search`
     and as a kept search answers it (`replan.race`: the goal tree kept from S, or a
-    forward search that beats it), with both costs. (The plans' flown energies may
-    differ a little: their least-cost lattice paths are equal in cost, not always the
-    same path, and the flights made of them differ.)
+    forward search that beats it), with both costs. (The plans' flown energies differ a
+    little: the replan keeps the last plan's route, the fresh plan chooses again.)
     """
     from ecoflight_companion import energy, maps, planning
     from ecoflight_companion.planning import plan
@@ -341,46 +367,50 @@ def run_replan(case: str, repeats: int) -> dict | None:
     city, occ, label, pairs = loaded
     model = energy.energy_model()
     rows = []
-    for start, goal in pairs:
+    for route, (start, goal) in enumerate(pairs):
         s_m, g_m = maps.cell_to_enu(city, *start), maps.cell_to_enu(city, *goal)
-        planning.keep_searches(0)
+        planning.keep_searches(KEEP_MB)
         flown = plan(city, s_m, g_m, model)
-        a_m = point_along(flown.waypoints_m, REPLAN_AFTER_M)
-        fresh_s, kept_s, same_cost = [], [], []
-        for _ in range(repeats):
+        along = point_along(flown.waypoints_m, REPLAN_AFTER_M)
+        for where, x_m in (("along", along),
+                           ("aside", point_aside(occ, city, flown.waypoints_m, REPLAN_AFTER_M))):
+            fresh_s, kept_s, same_cost = [], [], []
+            for _ in range(repeats):
+                planning.keep_searches(0)
+                t0 = time.perf_counter()
+                fresh = plan(city, x_m, g_m, model)
+                fresh_s.append(time.perf_counter() - t0)
+                planning.keep_searches(KEEP_MB)
+                plan(city, s_m, g_m, model)
+                t0 = time.perf_counter()
+                kept = plan(city, x_m, g_m, model)
+                kept_s.append(time.perf_counter() - t0)
+                same_cost.append((kept.energy_j - fresh.energy_j) / fresh.energy_j)
+            held = planning.kept_searches()
             planning.keep_searches(0)
+            problem = make_problem(city, x_m, g_m, model)
+            (sx, sy, _), (gx, gy, _) = problem.start_cell, problem.goal_cell
+            heading = float(np.degrees(np.arctan2(gx - sx, gy - sy)))
+            table = problem.energy_table(search_speed_mps(
+                energy.best_cruise_speed_mps(model, problem.wind, heading), model))
             t0 = time.perf_counter()
-            fresh = plan(city, a_m, g_m, model)
-            fresh_s.append(time.perf_counter() - t0)
-            planning.keep_searches(KEEP_MB)
-            plan(city, s_m, g_m, model)
+            direct = lattice_search(problem.occ, problem.start_cell, problem.goal_cell, table)
+            direct_s = time.perf_counter() - t0
+            tree = GoalTree(problem.occ, problem.goal_cell, table)
+            race(tree, make_problem(city, s_m, g_m, model).start_cell)  # as the first plan does
             t0 = time.perf_counter()
-            kept = plan(city, a_m, g_m, model)
-            kept_s.append(time.perf_counter() - t0)
-            same_cost.append((kept.energy_j - fresh.energy_j) / fresh.energy_j)
-        held = planning.kept_searches()
-        planning.keep_searches(0)
-        problem = make_problem(city, a_m, g_m, model)
-        (sx, sy, _), (gx, gy, _) = problem.start_cell, problem.goal_cell
-        heading = float(np.degrees(np.arctan2(gx - sx, gy - sy)))
-        table = problem.energy_table(search_speed_mps(
-            energy.best_cruise_speed_mps(model, problem.wind, heading), model))
-        t0 = time.perf_counter()
-        direct = lattice_search(problem.occ, problem.start_cell, problem.goal_cell, table)
-        direct_s = time.perf_counter() - t0
-        tree = GoalTree(problem.occ, problem.goal_cell, table)
-        race(tree, make_problem(city, s_m, g_m, model).start_cell)  # as the first plan does
-        t0 = time.perf_counter()
-        again = race(tree, problem.start_cell)
-        again_s = time.perf_counter() - t0
-        rows.append({
-            "fresh_plan_s": statistics.median(fresh_s), "replan_s": statistics.median(kept_s),
-            "plan_energy_gap": max(same_cost, key=abs), "search_s": direct_s,
-            "kept_search_s": again_s,
-            "search_expansions": direct.expansions, "kept_expansions": again.expansions,
-            "search_cost_gap": abs(again.cost - direct.cost) / direct.cost,
-            "kept_mb": held["tree_bytes"] / 1e6, "kept_trees": held["trees"],
-        })
+            again = race(tree, problem.start_cell)
+            again_s = time.perf_counter() - t0
+            rows.append({
+                "route": route + 1, "where": where,
+                "fresh_plan_s": statistics.median(fresh_s),
+                "replan_s": statistics.median(kept_s),
+                "plan_energy_gap": max(same_cost, key=abs), "search_s": direct_s,
+                "kept_search_s": again_s, "replan_expansions": kept.expansions,
+                "search_expansions": direct.expansions, "kept_expansions": again.expansions,
+                "search_cost_gap": abs(again.cost - direct.cost) / direct.cost,
+                "kept_mb": held["tree_bytes"] / 1e6, "kept_trees": held["trees"],
+            })
     return {"city": label, "variant": "replan", "routes": rows, "repeats": repeats,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
@@ -481,11 +511,12 @@ def main() -> None:
                   f"{r['median_plan_auto_cpu_s']:>7.2f}"
                   f"{r['peak_rss_mb']:>12.0f}{vs_ref}{exp_ref}{repeat:>7}", flush=True)
     if not (args.quick or args.no_replan):
-        print(f"\nreplan after {REPLAN_AFTER_M:g} m along the flight (plans: medians of "
-              f"{args.repeats // 2 or 1}; searches: the first search of the plan from there)")
-        print(f"{'city':<36}{'route':>6}{'fresh plan s':>13}{'replan s':>9}{'ratio':>7}"
-              f"{'E gap':>9}{'search s':>9}{'kept s':>8}{'expansions':>11}{'kept':>7}"
-              f"{'cost gap':>9}{'kept MB':>8}{'RSS MB':>7}")
+        print(f"\nreplan after {REPLAN_AFTER_M:g} m along the daemon's flight, and "
+              f"{REPLAN_ASIDE_M:g} m aside of there (plans: medians of {args.repeats // 2 or 1}"
+              "; searches: the first search of a fresh plan from there)")
+        print(f"{'city':<36}{'route':>6}{'where':>6}{'fresh plan s':>13}{'replan s':>9}"
+              f"{'ratio':>7}{'E gap':>9}{'its exp':>8}{'search s':>9}{'kept s':>8}"
+              f"{'expansions':>11}{'kept':>7}{'cost gap':>9}{'kept MB':>8}{'RSS MB':>7}")
         for case in [c for c in REAL_MAPS if not args.only or c in args.only]:
             command = [sys.executable, __file__, "--case", json.dumps(case), "--repeats",
                        str(max(1, args.repeats // 2)), "--variant", "replan"]
@@ -495,10 +526,11 @@ def main() -> None:
                 print(f"{case}: skipped (cannot load the map)")
                 continue
             records.append(r)
-            for k, row in enumerate(r["routes"]):
-                print(f"{r['city']:<36.36}{k + 1:>6}{row['fresh_plan_s']:>13.3f}"
+            for row in r["routes"]:
+                print(f"{r['city']:<36.36}{row['route']:>6}{row['where']:>6}"
+                      f"{row['fresh_plan_s']:>13.3f}"
                       f"{row['replan_s']:>9.3f}{row['replan_s'] / row['fresh_plan_s']:>7.2f}"
-                      f"{row['plan_energy_gap']:>9.1e}"
+                      f"{row['plan_energy_gap']:>9.1e}{row['replan_expansions']:>8}"
                       f"{row['search_s']:>9.3f}{row['kept_search_s']:>8.4f}"
                       f"{row['search_expansions']:>11}{row['kept_expansions']:>7}"
                       f"{row['search_cost_gap']:>9.1e}{row['kept_mb']:>8.0f}"

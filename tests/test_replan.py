@@ -6,12 +6,13 @@ the start to the goal and costs what an independent Dijkstra says, with and
 without wind; on the bundled city a replan 50 m along the route and one off
 it cost what a fresh A* costs, with far fewer expansions; `plan` with
 `keep_searches` gives the lattice costs of a fresh plan and keeps its trees
-within the budget. Reused flights (`reuse`): replans 50 m along the flight
-rebuild only the head of the kept one, their lattice paths cost what a fresh
-search finds, every rule holds by the independent judge of test_clearance, the
-flown energy is within ENERGY_RTOL of a fresh plan's; a path that does not join
-gets its flight made whole; a widened plan is not reused; a kept flight goes
-with its occupancy.
+within the budget. Reused flights (`reuse`): replans 50 m along the flight fly
+the kept one on without a search; replans 8 m beside it rebuild only its head
+from a search, their lattice paths cost what a fresh search finds; every rule
+holds by the independent judge of test_clearance and the flown energy is within
+ENERGY_RTOL of a fresh plan's either way; a path that does not join gets its
+flight made whole; a widened plan is not reused; a kept flight goes with its
+occupancy.
 """
 
 import dataclasses
@@ -139,8 +140,9 @@ def test_plan_keeping_searches_costs_what_a_fresh_plan_costs():
         assert kept.full_search(table).cost == pytest.approx(
             problem.full_search(table).cost, rel=1e-9)
     again = planning.plan(city, starts[0], goal_m, model, speed=9.0)
-    assert again.expansions < first.expansions
-    assert again.lattice_energy_j == pytest.approx(first.lattice_energy_j, rel=1e-9)
+    assert again.expansions == 0  # the same request again: the kept flight, flown on
+    assert np.array_equal(again.waypoints_m, first.waypoints_m)
+    assert again.energy_j == first.energy_j
 
 
 def test_kept_trees_stay_within_the_budget_and_zero_frees_them():
@@ -278,23 +280,72 @@ def assert_least_lattice_cost(city, here_m, goal_m, model, speed, result):
         assert result.lattice_energy_j == pytest.approx(fresh.cost, rel=1e-9)
 
 
+def off_track(city, waypoints_m, distance_m, aside_m):
+    """A free point `aside_m` beside the flight (level, square to its leg) `distance_m` along
+    it, farther than reuse.TRACK_TOLERANCE_M from every leg."""
+    occ = maps.occupancy(city)
+    on = point_along(waypoints_m, distance_m)
+    i = int(np.searchsorted(np.cumsum(np.linalg.norm(np.diff(waypoints_m, axis=0), axis=1)),
+                            distance_m))
+    leg = waypoints_m[i + 1] - waypoints_m[i]
+    square = np.array([-leg[1], leg[0], 0.0]) / np.hypot(leg[0], leg[1])
+    for here in (on + aside_m * square, on - aside_m * square):
+        cell = maps.enu_to_cell(city, *here)
+        if occ.is_free(*cell) and least_track_distance(here, waypoints_m) > \
+                reuse.TRACK_TOLERANCE_M:
+            return here
+    raise AssertionError("no free point beside the flight there")
+
+
+def least_track_distance(point, waypoints_m):
+    a, b = waypoints_m[:-1], waypoints_m[1:]
+    t = np.clip(np.einsum("ij,ij->i", point - a, b - a) / np.einsum("ij,ij->i", b - a, b - a),
+                0, 1)
+    return float(np.linalg.norm(a + t[:, None] * (b - a) - point, axis=1).min())
+
+
 @pytest.mark.parametrize("speed", [9.0, "auto"])
-def test_a_replan_reuses_the_flight_at_the_least_lattice_cost_keeping_every_rule(
-        city, rebuilt, speed):
+def test_a_replan_on_the_track_flies_the_kept_flight_on_keeping_every_rule(city, rebuilt, speed):
+    """The daemon's case: 50 m along the flight, twice. No search: the start, then the kept
+    waypoints ahead (all but the first two as they were), a legal lattice walk from here to
+    the goal, every rule kept, the flown energy within ENERGY_RTOL of a fresh plan's."""
     model = energy.energy_model()
     boxes = columns(city)
     start_m, goal_m = (maps.cell_to_enu(city, *c) for c in ((5, 5, 10), (590, 590, 30)))
     planning.keep_searches(400)
     flight = planning.plan(city, start_m, goal_m, model, speed=speed)
-    for _ in range(2):  # two replans, each FLOWN_M along the flight before
+    for _ in range(2):
         here_m = point_along(flight.waypoints_m, FLOWN_M)
         fresh = fresh_plan(city, here_m, goal_m, model, speed=speed)
-        rebuilt.clear()
-        flight = planning.plan(city, here_m, goal_m, model, speed=speed)
-        assert rebuilt[-1] is not None  # the flight reused
-        assert_least_lattice_cost(city, here_m, goal_m, model, speed, flight)
-        assert_keeps_every_rule(flight, city, boxes)
-        assert flight.energy_j == pytest.approx(fresh.energy_j, rel=ENERGY_RTOL)
+        again = planning.plan(city, here_m, goal_m, model, speed=speed)
+        problem = make_problem(city, here_m, goal_m, model)
+        assert rebuilt == [] and again.expansions == 0  # flown on, not searched
+        tail = len(again.waypoints_m) - 2
+        assert tail >= 1 and np.array_equal(again.waypoints_m[2:], flight.waypoints_m[-tail:])
+        assert_legal(problem.occ, again.cells, problem.start_cell, problem.goal_cell)
+        assert_keeps_every_rule(again, city, boxes)
+        assert again.energy_j == pytest.approx(fresh.energy_j, rel=ENERGY_RTOL)
+        flight = again
+
+
+@pytest.mark.parametrize("speed", [9.0, "auto"])
+def test_a_replan_off_the_track_searches_the_least_lattice_cost_keeping_every_rule(
+        city, rebuilt, speed):
+    """A vehicle 8 m beside its flight: the kept search answers, its lattice path costs what
+    a fresh search finds, and the flight made of it keeps every rule and flies within
+    ENERGY_RTOL of a fresh plan's."""
+    model = energy.energy_model()
+    boxes = columns(city)
+    start_m, goal_m = (maps.cell_to_enu(city, *c) for c in ((5, 5, 10), (590, 590, 30)))
+    planning.keep_searches(400)
+    flight = planning.plan(city, start_m, goal_m, model, speed=speed)
+    here_m = off_track(city, flight.waypoints_m, FLOWN_M, 8.0)
+    fresh = fresh_plan(city, here_m, goal_m, model, speed=speed)
+    again = planning.plan(city, here_m, goal_m, model, speed=speed)
+    assert len(rebuilt) == 1  # searched and joined, or made whole
+    assert_least_lattice_cost(city, here_m, goal_m, model, speed, again)
+    assert_keeps_every_rule(again, city, boxes)
+    assert again.energy_j == pytest.approx(fresh.energy_j, rel=ENERGY_RTOL)
 
 
 def test_a_path_that_does_not_join_the_kept_one_gets_its_flight_made_whole(city, rebuilt):
@@ -303,7 +354,7 @@ def test_a_path_that_does_not_join_the_kept_one_gets_its_flight_made_whole(city,
     start_m, goal_m = (maps.cell_to_enu(city, *c) for c in ((5, 5, 10), (590, 590, 30)))
     planning.keep_searches(400)
     flight = planning.plan(city, start_m, goal_m, model, speed=9.0)
-    here_m = point_along(flight.waypoints_m, FLOWN_M)
+    here_m = off_track(city, flight.waypoints_m, FLOWN_M, 8.0)
     key = reuse.flight_key(make_problem(city, here_m, goal_m, model), 9.0)
     # the kept paths moved off the map but for their goal: no new path can join them
     off = np.array([10_000, 0, 0])

@@ -24,8 +24,8 @@ and every full search (EcoFlight's and its candidates'), from a bounded cache (`
 content, the clearance and margin, the goal cell and the exact cost table
 (model, speed, wind). Least recently used trees are dropped beyond `max_mb`
 (counted in touched 4 KiB pages of their arrays). With them it keeps, per
-request key, the flight of the last plan (`keep_flight`; a replan rebuilds
-only its head, `reuse`), and logs the current request's searches
+request key, the flight of the last plan (`keep_flight`; a replan flies it
+on, or rebuilds only its head, `reuse`), and logs the current request's searches
 (`request_searches`) so that `reuse.remember` knows which table the flight's
 path came from.
 """

@@ -1,12 +1,19 @@
 """A replan that reuses the previous plan's flight: only its head is built again.
 
-A daemon replans to the same goal from wherever the vehicle has got to. The
-kept goal tree (`replan`) answers the new start's search, and the new
-least-cost path usually meets the previous plan's lattice path after a short
-head; from the first cell they share, the rest of the old path is least-cost
-too. The previous flight's waypoints past that cell were already simplified,
-tidied, repaired and polished against the same occupancy and keep-out, so a
-replan (`replan_flight`)
+A daemon replans to the same goal from wherever the vehicle has got to. A
+vehicle flying the last plan's mission is on its track, and the rest of that
+flight was refined as flown with the rest: a replan (`replan_flight`) from a
+start within TRACK_TOLERANCE_M of the kept flight's legs flies it on
+(`continued_flight`): the start, then the kept waypoints from the end of the
+leg it is on, tidied and repaired near the start, every rule checked on the
+whole list. No search is made; its lattice path is the walk along its legs.
+
+A start off the track (blown aside, or a new start) gets a search: the kept
+goal tree (`replan`) answers it, and the new least-cost path usually meets
+the previous plan's lattice path after a short head; from the first cell they
+share, the rest of the old path is least-cost too. The previous flight's
+waypoints past that cell were already simplified, tidied, repaired and
+polished against the same occupancy and keep-out, so the replan
 
 1. searches the table of the route the last plan flew (EcoFlight's own path or
    the flown-legs route, `candidates`) again, from its kept tree: the least
@@ -20,21 +27,21 @@ replan (`replan_flight`)
    (`waypoints.simplify`), and refines head and tail together, the tail's
    waypoints past its first two held (`refine.refine_waypoints`: only the head
    and the waypoints around the join move; the rules are checked on the whole
-   list);
-4. costs the new flight with the flight model, at its best flown speed with
-   "auto" (`result.best_flown_speed`).
+   list).
 
 A path that does not join the old one (or joins it past its last corner), or
 a rebuilt flight that leaves more of a rule unresolved than the old one did,
-gets its flight made whole (`result.flight_from_cells`, polished), as a fresh
-plan makes it. When nothing is kept for the request (none yet, or the last
-plan was made on the widened lattice, `Problem.widened`), or the flight has a
-corner cut unresolved, `replan_flight` returns None and the caller plans as
-usual (widening the lattice if need be); `remember` keeps the flight of that
-plan. A replan keeps the last plan's choice of route and simplifies the head
-at the last plan's speed, so its flown energy is close to a fresh plan's,
-not equal (tests/test_replan.py states the tolerance; the spread measured on
-random cities and the real maps is in the issue 16 report).
+gets its flight made whole (`result.flight_from_cells`, polished, then refined
+as flown, as a fresh plan refines its flight). Either way the new flight is
+costed with the flight model, at its best flown speed with "auto"
+(`result.best_flown_speed`). When nothing is kept for the request (none yet,
+or the last plan was made on the widened lattice, `Problem.widened`), or the
+flight has a corner cut unresolved, `replan_flight` returns None and the
+caller plans as usual (widening the lattice if need be); `remember` keeps the
+flight of that plan. A replan keeps the last plan's choice of route and its
+speed for the head, so its flown energy is close to a fresh plan's, not equal
+(tests/test_replan.py states the tolerance; the spread measured on the
+bundled city and the Malmö map is in docs/results/plan_speed.md).
 """
 
 from __future__ import annotations
@@ -60,9 +67,16 @@ from ecoflight_companion.planning.result import (
     flight_from_cells,
     flown_energy_j,
     make_result,
+    polish_as_flown,
     polish_flight,
 )
 from ecoflight_companion.planning.waypoints import simplify
+
+
+#: How far (m) a start may be from the kept flight's legs for a replan to fly that flight on
+#: (`continued_flight`): a vehicle flying the mission keeps within its acceptance radius of
+#: the legs, cutting corners, plus its position error; farther off, the replan searches.
+TRACK_TOLERANCE_M = 5.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -168,6 +182,43 @@ def rebuild_flight(problem: Problem, cells: np.ndarray, kept: KeptFlight,
                   polished=True)
 
 
+def continued_flight(problem: Problem, kept: KeptFlight, speed_mps: float) -> Flight | None:
+    """`kept`'s flight flown on from `problem`'s start, for a vehicle on its track: the
+    start, then the kept waypoints from the end of the leg it is on, at `speed_mps`; None
+    when the start is farther than TRACK_TOLERANCE_M from every kept leg, or the flight
+    leaves a rule unresolved more often than `kept` (a leg from the start that is not clear
+    counts).
+
+    The kept waypoints were refined as flown for the whole flight and stay as they are,
+    but for the first two, which tidy and repair may move or drop (a start within the
+    acceptance radius of the next waypoint). Its lattice path is the walk along its legs
+    (`clearance.lattice_walk`), as an any-angle flight's: no search is made.
+    """
+    points = problem.to_metres(kept.waypoint_cells)
+    start = np.asarray(problem.start_cell, dtype=np.int64)
+    here = problem.to_metres(start[None])[0]
+    leg = np.diff(points, axis=0)
+    along = np.clip(np.einsum("ij,ij->i", here - points[:-1], leg)
+                    / np.maximum(np.einsum("ij,ij->i", leg, leg), 1e-12), 0.0, 1.0)
+    off_track_m = np.linalg.norm(points[:-1] + along[:, None] * leg - here, axis=1)
+    on = int(np.argmin(off_track_m))
+    if off_track_m[on] > TRACK_TOLERANCE_M:
+        return None
+    ahead = kept.waypoint_cells[on + 1:]
+    waypoint_cells = ahead if np.array_equal(ahead[0], start) else np.concatenate(
+        [start[None], ahead])
+    held = [tuple(int(v) for v in c) for c in waypoint_cells[2:-1]]
+    made = refine_waypoints(waypoint_cells, problem.occ, problem.keepout_rule,
+                            _path_energy(problem, speed_mps), problem.to_metres,
+                            pinned_cells=held, acceptance_radius_m=problem.acceptance_radius_m,
+                            local_energy_j=_local_energy(problem, speed_mps), polish=False)
+    if any(count > kept.unresolved.get(name, 0) for name, count in made.unresolved.items()):
+        return None
+    waypoints = problem.to_metres(made.cells)
+    return Flight(lattice_walk(made.cells), waypoints, float(speed_mps),
+                  flown_energy_j(problem, waypoints, speed_mps), made.unresolved, polished=True)
+
+
 def any_angle_head(problem: Problem, kept: KeptFlight) -> np.ndarray | None:
     """A lattice path from `problem`'s start along one straight leg to the kept any-angle
     flight, then along its lattice path to the goal; None when no leg is clear.
@@ -237,27 +288,41 @@ def replan_flight(problem: Problem, speed: float | str) -> PlanResult | None:
     # No pocket check first (`Problem.check_pockets`): the goal's tree has reached the
     # previous start, and a start shut in a pocket exhausts the race's forward search.
     speed_mps = kept.speed_mps if speed == "auto" else float(speed)
-    if kept.table is None:  # the any-angle route: a leg on to it, else searched again
-        cells, expansions = any_angle_head(problem, kept), 0
-        if cells is None:
-            route = any_angle_route(slack_problem(problem), kept.speed_mps)
-            if route is None:
-                return None  # no route: the full plan says why
-            cells, expansions = route.cells, route.expansions
-    else:
-        search = problem.full_search(kept.table)
-        cells, expansions = search.cells, search.expansions
-    flight = rebuild_flight(problem, cells, kept, speed_mps)
-    if flight is None:  # the route's flight made whole, as a fresh plan makes it
-        flight = polish_flight(problem, flight_from_cells(problem, cells, speed_mps))
-        if any(count > kept.unresolved.get(name, 0) for name, count in flight.unresolved.items()):
-            return None  # worse than the kept one: plan as usual (it has other routes)
+    flight, expansions = continued_flight(problem, kept, speed_mps), 0
+    if flight is None:
+        flight, expansions = _rebuilt(problem, kept, speed_mps)
+        if flight is None:
+            return None
     if speed == "auto":
         flight = best_flown_speed(problem, flight)
     if flight.unresolved.get("chords") or flight.unresolved.get("segments"):
         return None  # the full plan widens the lattice (`planning.plan`)
     replan.keep_flight(key, _kept(problem, flight, kept.table))
     return make_result("ecoflight", problem, flight, expansions=expansions, started_s=started)
+
+
+def _rebuilt(problem: Problem, kept: KeptFlight, speed_mps: float) -> tuple[Flight | None, int]:
+    """The flight from a start off the kept flight's track, and the expansions of its
+    search: a least-cost lattice path (its route's kept tree, or the any-angle route on)
+    joined to the kept flight (`rebuild_flight`) or its flight made whole; None when that
+    leaves a rule unresolved more often than the kept flight (or no any-angle route)."""
+    if kept.table is None:  # the any-angle route: a leg on to it, else searched again
+        cells, expansions = any_angle_head(problem, kept), 0
+        if cells is None:
+            route = any_angle_route(slack_problem(problem), kept.speed_mps)
+            if route is None:
+                return None, 0  # no route: the full plan says why
+            cells, expansions = route.cells, route.expansions
+    else:
+        search = problem.full_search(kept.table)
+        cells, expansions = search.cells, search.expansions
+    flight = rebuild_flight(problem, cells, kept, speed_mps)
+    if flight is None:  # the route's flight made whole, as a fresh plan makes it
+        made = polish_flight(problem, flight_from_cells(problem, cells, speed_mps))
+        flight = polish_as_flown(problem, made)
+        if any(count > kept.unresolved.get(name, 0) for name, count in flight.unresolved.items()):
+            return None, expansions  # worse than the kept one: plan as usual (other routes)
+    return flight, expansions
 
 
 def _kept(problem: Problem, flight: Flight, table: np.ndarray | None) -> KeptFlight:
