@@ -462,3 +462,30 @@ def test_every_candidate_is_refined_as_flown_so_a_later_one_can_win():
         energies[algorithm] = flown(model, result.waypoints_m, 3.0,
                                     acceptance_radius_m=result.acceptance_radius_m)[0]
     assert energies["ecoflight"] < 0.99 * energies["direct_astar"], energies
+
+
+def test_two_corners_merge_into_one_where_a_leg_fewer_flies_cheaper():
+    """Issue 14, a trial of the paper's experiment (rotorcraft, 50 %, auto speed, trial 29):
+    EcoFlight flew 4 waypoints for 2720 J where shortest-distance A* flew 3 for 2371 J, its
+    one corner a voxel from EcoFlight's second (every ArduPilot leg ends at rest, so the
+    leg fewer pays). No single move of a corner finds it: the leg that skips the first
+    clips a building unless the second moves too. Merging the two into one voxel near
+    either (`refine._Refiner.merge`), EcoFlight flies 3 waypoints, no dearer than shortest
+    A*'s, and every leg and corner cut keeps clear by the independent judge."""
+    from ecoflight_companion.bench.judge import flown_track_clear
+    from ecoflight_companion.bench.trial import RunConfig, draw_endpoints, make_city
+
+    run = RunConfig()
+    city = make_city(run, 0.5, 29)
+    occupancy = maps.occupancy(city, clearance_m=run.clearance_m, margin_m=run.margin_m)
+    start, goal, _ = draw_endpoints(city, occupancy, run, 0.5, 29)
+    model = energy.energy_model("rotorcraft")
+    results = {algorithm: plan(city, start, goal, model, algorithm=algorithm, speed="auto",
+                               clearance_m=run.clearance_m, margin_m=run.margin_m)
+               for algorithm in ("ecoflight", "shortest")}
+    ours = results["ecoflight"]
+    assert len(ours.waypoints_m) == 3
+    assert ours.energy_j <= results["shortest"].energy_j
+    assert flown_track_clear(city.heights, city.resolution, ours.waypoints_m,
+                             acceptance_radius_m=ours.acceptance_radius_m,
+                             clearance_m=run.clearance_m, margin_m=run.margin_m)

@@ -40,7 +40,9 @@ any-angle route flown both ways, 92.2 % with every candidate refined as flown
 (the flight the constant-speed polish prefers is often not the one that refines
 cheapest as flown: on the rotorcraft's 900 trials 90.1 -> 93.1 %); 93.1 % with the
 flight model's rest-to-rest legs (`flight_model._legs`) and, at "auto", the chosen
-flight refined again at its best flown speed (`refined_at_its_speed`).
+flight refined again at its best flown speed (`refined_at_its_speed`); 93.8 % with
+two neighbouring corners of the chosen flight merged into one where that flies
+cheaper (rotorcraft 94.6 -> 96.0 %).
 
 The baselines' own routes (least length, the straight line with detours) are
 deliberately not candidates: EcoFlight would then win the paper's comparison
@@ -155,7 +157,12 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str,
     any-angle route is searched at the speed `flight` flies best and, with "auto", its two
     flights made at the speed best for its legs. Every flight is polished and refined as
     flown (`refined_as_flown`: with "auto", at the speed that flies its refined corners
-    cheapest), and the cheapest of those with fewest rules unresolved is returned.
+    cheapest), and the cheapest of those with fewest rules unresolved is refined as flown
+    once more, merging two corners into one where that is cheaper (`result.polish_as_flown`
+    with `merge`; with "auto", at its best flown speed, `refined_at_its_speed`), and
+    returned. The merge is tried on the chosen flight only: tried on every candidate, it
+    won no more of the rotorcraft's trials 0-19 of docs/results and made a plan on the
+    bundled city some 50 % slower.
 
     Parameters
     ----------
@@ -204,7 +211,9 @@ def least_energy_flight(problem: Problem, flight: Flight, speed: float | str,
     best = min(flights, key=lambda f: (f.unresolved.get("segments", 0)
                                         + f.unresolved.get("chords", 0),
                                         sum(f.unresolved.values()), f.energy_j))
-    return (refined_at_its_speed(problem, best) if automatic else best), spent
+    if automatic:
+        return refined_at_its_speed(problem, best), spent
+    return polish_as_flown(problem, best, merge=True), spent
 
 
 def refined_as_flown(problem: Problem, flight: Flight, automatic: bool) -> Flight:
@@ -216,12 +225,13 @@ def refined_as_flown(problem: Problem, flight: Flight, automatic: bool) -> Fligh
 
 
 def refined_at_its_speed(problem: Problem, flight: Flight) -> Flight:
-    """`flight` (at its best flown speed) refined as flown again at that speed, and flown at
-    its new best, if that lowers the energy: a short leg costs more the faster the cruise
+    """`flight` (at its best flown speed) refined as flown again at that speed, merging two
+    corners into one where that is cheaper, and flown at its new best, if that lowers the
+    energy: a short leg costs more the faster the cruise
     (the autopilot cannot reach the cruise on it), so which corners are worth moving depends
     on the speed, and the speed on the corners (a second such round gained no trial of
     docs/results' 0-39 at auto speed)."""
-    again = best_flown_speed(problem, polish_as_flown(problem, flight))
+    again = best_flown_speed(problem, polish_as_flown(problem, flight, merge=True))
     return again if again.energy_j < flight.energy_j else flight
 
 

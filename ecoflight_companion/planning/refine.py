@@ -12,7 +12,8 @@ list, a waypoint at a time, so that
   it passes (repair);
 - no waypoint is left that the flight does without at no extra energy (prune);
 - corners move to neighbouring voxel centres while the flight gets cheaper
-  (polish);
+  (polish), and, in the refinement as flown, two neighbouring corners become one
+  where that is cheaper (merge);
 
 each edit accepted only when every new segment and chord still passes both
 rules and no chord that passed stops passing.
@@ -52,6 +53,12 @@ POLISH_STEPS = (8, 4, 2, 1)
 POLISH_ROUNDS = 3
 #: ... and how many of the cheapest moves of a corner it checks against the rules at most.
 POLISH_TRIES = 12
+#: Merging two corners (`_Refiner.merge`, in the refinement as flown): how many voxels near
+#: each, nearest first, it checks against the rules. On the rotorcraft's trials 0-19 of
+#: docs/results, 173 of 180 won with 64 (170 without the merge, 174 with all, some 340,
+#: which cost 34 ms a plan on the bundled city's route where 64 cost 6; 173 too with
+#: centres also along the leg between the two).
+MERGE_TRIES = 64
 
 
 class _CellRules:
@@ -184,9 +191,12 @@ class _Refiner(_CellRules):
 
     def replace(self, w: list, lo: int, hi: int, pinned: set, *, must_fix: bool,
                 budget_j: float, must_pass: tuple = (), drop_pinned: bool = False,
-                drop_only: bool = False) -> list | None:
+                drop_only: bool = False, centre_m: np.ndarray | None = None,
+                tries: int | None = None) -> list | None:
         """w with w[lo..hi] (interior) replaced by nothing or by one nearby voxel centre,
-        keeping every rule (and the spacing); None if nothing works.
+        keeping every rule (and the spacing); None if nothing works. Nearby: to the
+        midpoint of w[lo] and w[hi], or to `centre_m` (metres), the `tries` nearest at
+        most (all within reach when None).
 
         Every segment made must pass both rules and every new corner's chord must
         pass; an old corner's chord must still pass if it did, and must pass if it
@@ -207,9 +217,9 @@ class _Refiner(_CellRules):
         if (drop_pinned or not held) and self._splice_ok(w, lo, hi, [], was_ok):
             feasible.append(w[:lo] + w[hi + 1:])
         if not feasible and not drop_only:
-            mid = 0.5 * (self.m(w[lo]) + self.m(w[hi]))
+            mid = 0.5 * (self.m(w[lo]) + self.m(w[hi])) if centre_m is None else centre_m
             others = set(w[:lo]) | set(w[hi + 1:])
-            for c in self._candidates(mid, held[0] if held else None, before, after):
+            for c in self._candidates(mid, held[0] if held else None, before, after)[:tries]:
                 if c in others:
                     continue
                 if self._splice_ok(w, lo, hi, [c], was_ok):
@@ -278,6 +288,26 @@ class _Refiner(_CellRules):
                 return None
             return self.replace(w, k, k, pinned, must_fix=False, budget_j=self.energy(w),
                                 drop_only=True)
+
+        return self._sweep(w, edit_at)
+
+    def merge(self, w: list, pinned: set) -> tuple[list, bool]:
+        """Replace two neighbouring corners by one voxel near either of them where the
+        flight gets cheaper (`replace`): a leg fewer, which the string pulling and a move
+        of one corner at a time cannot find when the leg that skips the first corner clips
+        a building unless the second moves too."""
+        def edit_at(w: list, k: int) -> list | None:
+            if k + 1 > len(w) - 2 or w[k] in pinned or w[k + 1] in pinned:
+                return None
+            energy_j = self.energy(w)
+            edits = [self.replace(w, k, k + 1, pinned, must_fix=False, budget_j=energy_j,
+                                  centre_m=self.m(corner), tries=MERGE_TRIES)
+                     for corner in (w[k], w[k + 1])]
+            costed = [(self.energy(e), e) for e in edits if e is not None]
+            if not costed:
+                return None
+            energy, best = min(costed, key=lambda s: s[0])
+            return best if energy < energy_j * (1 - ENERGY_RTOL) else None
 
         return self._sweep(w, edit_at)
 
@@ -414,13 +444,16 @@ def refine_waypoints(
     polish_steps: Sequence[int] = POLISH_STEPS,
     polish_rounds: int = POLISH_ROUNDS,
     polish_confirm: int = 1,
+    merge: bool = False,
 ) -> Waypoints:
     """Steps 2-6 of `waypoints.flight_cells` on waypoints already made (voxel cells [M, 3] whose
     segments pass both rules): tidy, repair, and (`polish`) polish them.
 
     `pinned_cells` are waypoints to keep (see `waypoints.flight_cells`); `polish_steps` and
     `polish_rounds` the polish's step sizes (cells) and sweeps per step, `polish_confirm` how
-    many of a corner's best-ranked moves it costs with `energy_j` (`_Refiner.polish`).
+    many of a corner's best-ranked moves it costs with `energy_j` (`_Refiner.polish`);
+    `merge`: after the polish, replace two neighbouring corners by one where `energy_j`
+    says that is cheaper (`_Refiner.merge`).
     Returns `Waypoints` (its `simplified` is M).
     """
     w = [tuple(int(v) for v in c) for c in np.asarray(waypoint_cells, dtype=np.int64)]
@@ -442,6 +475,9 @@ def refine_waypoints(
             break
         w, polished = refiner.polish(w, pinned, local_energy_j, polish_steps, polish_rounds,
                                      polish_confirm)
+        if merge:
+            w, merged = refiner.merge(w, pinned)
+            polished = polished or merged
         polish = False  # once; then tidy and repair once more if it moved anything
         if not polished:
             break

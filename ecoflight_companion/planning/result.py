@@ -360,7 +360,7 @@ def _refined(problem: Problem, flight: Flight, energy_j, **polish) -> tuple[np.n
     return waypoints, flown_energy_j(problem, waypoints, speed), made.unresolved
 
 
-def polish_as_flown(problem: Problem, flight: Flight) -> Flight:
+def polish_as_flown(problem: Problem, flight: Flight, *, merge: bool = False) -> Flight:
     """`flight` refined again (`refine.refine_waypoints`: tidy, repair, prune, polish) with
     every edit judged by the flight model (`flown`) at its speed; never dearer as flown, and
     no rule left unresolved more often.
@@ -369,7 +369,9 @@ def polish_as_flown(problem: Problem, flight: Flight) -> Flight:
     prices a corner by its change of velocity alone; the flight model also charges the
     slowing for the turn, the speeding up after it, and a climb held to the vertical
     limit (issue 14: on the bundled city's docstring route it moved the first corner
-    8 m on and 2 m up, 2.9 % cheaper as flown). Each move tried is one flight-model run
+    8 m on and 2 m up, 2.9 % cheaper as flown). With `merge`, two neighbouring corners
+    may also become one (`refine.refine_waypoints`): an ArduPilot leg ends at rest, so a
+    leg fewer can save more than any move of a corner. Each move tried is one flight-model run
     (about 0.1 ms), so it flies only the FLOWN_POLISH_CONFIRM best-ranked moves of a
     corner;
     a model without a power curve (the paper's) is flown as its constant-speed sum, which
@@ -384,7 +386,7 @@ def polish_as_flown(problem: Problem, flight: Flight) -> Flight:
 
     waypoints, energy, unresolved = _refined(
         problem, flight, energy_j, polish_steps=FLOWN_POLISH_STEPS,
-        polish_rounds=FLOWN_POLISH_ROUNDS, polish_confirm=FLOWN_POLISH_CONFIRM)
+        polish_rounds=FLOWN_POLISH_ROUNDS, polish_confirm=FLOWN_POLISH_CONFIRM, merge=merge)
     if energy >= flight.energy_j or any(count > flight.unresolved.get(name, 0)
                                         for name, count in unresolved.items()):
         return flight
