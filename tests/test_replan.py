@@ -328,6 +328,18 @@ def test_a_replan_on_the_track_flies_the_kept_flight_on_keeping_every_rule(city,
         flight = again
 
 
+def test_a_replan_from_a_kept_waypoint_flies_the_rest_as_it_was(city, rebuilt):
+    """From one of the kept flight's corners the replan is the kept flight from that corner,
+    waypoint for waypoint, unsearched."""
+    model = energy.energy_model()
+    start_m, goal_m = (maps.cell_to_enu(city, *c) for c in ((5, 5, 10), (590, 590, 30)))
+    planning.keep_searches(400)
+    flight = planning.plan(city, start_m, goal_m, model, speed=9.0)
+    again = planning.plan(city, flight.waypoints_m[1], goal_m, model, speed=9.0)
+    assert rebuilt == [] and again.expansions == 0
+    assert np.array_equal(again.waypoints_m, flight.waypoints_m[1:])
+
+
 @pytest.mark.parametrize("speed", [9.0, "auto"])
 def test_a_replan_off_the_track_searches_the_least_lattice_cost_keeping_every_rule(
         city, rebuilt, speed):
