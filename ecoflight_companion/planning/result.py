@@ -360,6 +360,12 @@ def _refined(problem: Problem, flight: Flight, energy_j, **polish) -> tuple[np.n
     return waypoints, flown_energy_j(problem, waypoints, speed), made.unresolved
 
 
+def more_unresolved(new: dict, old: dict) -> bool:
+    """Whether `new` leaves some rule unresolved in more places than `old` does (both
+    `Flight.unresolved`: rule -> count; a rule missing from `old` counts 0)."""
+    return any(count > old.get(name, 0) for name, count in new.items())
+
+
 def polish_as_flown(problem: Problem, flight: Flight, *, merge: bool = False) -> Flight:
     """`flight` refined again (`refine.refine_waypoints`: tidy, repair, prune, polish) with
     every edit judged by the flight model (`flown`) at its speed; never dearer as flown, and
@@ -387,8 +393,7 @@ def polish_as_flown(problem: Problem, flight: Flight, *, merge: bool = False) ->
     waypoints, energy, unresolved = _refined(
         problem, flight, energy_j, polish_steps=FLOWN_POLISH_STEPS,
         polish_rounds=FLOWN_POLISH_ROUNDS, polish_confirm=FLOWN_POLISH_CONFIRM, merge=merge)
-    if energy >= flight.energy_j or any(count > flight.unresolved.get(name, 0)
-                                        for name, count in unresolved.items()):
+    if energy >= flight.energy_j or more_unresolved(unresolved, flight.unresolved):
         return flight
     return dataclasses.replace(flight, waypoints_m=waypoints, energy_j=energy,
                                unresolved=unresolved)

@@ -67,6 +67,7 @@ from ecoflight_companion.planning.result import (
     flight_from_cells,
     flown_energy_j,
     make_result,
+    more_unresolved,
     polish_as_flown,
     polish_flight,
 )
@@ -174,7 +175,7 @@ def rebuild_flight(problem: Problem, cells: np.ndarray, kept: KeptFlight,
                             problem.to_metres, pinned_cells=held,
                             acceptance_radius_m=problem.acceptance_radius_m,
                             local_energy_j=_local_energy(problem, speed_mps), polish=True)
-    if any(count > kept.unresolved.get(name, 0) for name, count in made.unresolved.items()):
+    if more_unresolved(made.unresolved, kept.unresolved):
         return None  # made whole instead, as a fresh plan makes it
     waypoints = problem.to_metres(made.cells)
     return Flight(cells, waypoints, float(speed_mps),
@@ -212,7 +213,7 @@ def continued_flight(problem: Problem, kept: KeptFlight, speed_mps: float) -> Fl
                             _path_energy(problem, speed_mps), problem.to_metres,
                             pinned_cells=held, acceptance_radius_m=problem.acceptance_radius_m,
                             local_energy_j=_local_energy(problem, speed_mps), polish=False)
-    if any(count > kept.unresolved.get(name, 0) for name, count in made.unresolved.items()):
+    if more_unresolved(made.unresolved, kept.unresolved):
         return None
     waypoints = problem.to_metres(made.cells)
     return Flight(lattice_walk(made.cells), waypoints, float(speed_mps),
@@ -320,7 +321,7 @@ def _rebuilt(problem: Problem, kept: KeptFlight, speed_mps: float) -> tuple[Flig
     if flight is None:  # the route's flight made whole, as a fresh plan makes it
         made = polish_flight(problem, flight_from_cells(problem, cells, speed_mps))
         flight = polish_as_flown(problem, made)
-        if any(count > kept.unresolved.get(name, 0) for name, count in flight.unresolved.items()):
+        if more_unresolved(flight.unresolved, kept.unresolved):
             return None, expansions  # worse than the kept one: plan as usual (other routes)
     return flight, expansions
 
